@@ -1,0 +1,260 @@
+"""The grasp task (dm_control): acquire a fingertip grasp at reset, then hold it through a motion.
+
+One control step (default 10 Hz) runs ``W`` sensor samples (default 100 Hz); at each the low-level
+controller updates the finger force loops and the base drive, the physics advances, and the
+fingertip contact sensors are recorded into the window that the step emits.
+
+Observations (numpy, per step):
+    ``tactile_force`` [W, F, 3] force on the object per fingertip, world, N;
+    ``tactile_position`` [W, F, 3] contact point, world, m; ``tactile_contact`` [W, F];
+    ``tactile_time`` [W] s; ``qpos`` [22] hand joints;
+    ``object_position`` [3], ``object_quaternion`` [4], ``object_velocity`` [6] (privileged);
+    ``slip`` [1] mm, object displacement relative to the grasp centroid since acquisition, in the
+    hand frame (privileged); ``lost`` [1] 1.0 once the object is lost.
+The reward is 0: this env computes no energy (the energy transforms do, downstream).
+"""
+
+from __future__ import annotations
+
+import collections
+import dataclasses
+
+import dm_env
+import mujoco
+import numpy as np
+from dm_control.rl import control
+from dm_control.suite import base
+from dm_env import specs
+
+from envs.shadow_hand.controller import (
+    BaseDriver,
+    ControllerConfig,
+    FingerForceController,
+    GraspTargets,
+)
+from envs.shadow_hand.grasp_pose import solve_grasp_targets
+from envs.shadow_hand.physics import GraspPhysics
+from envs.shadow_hand.scene import SceneConfig, build_scene_xml, wrist_pivot
+
+__all__ = ["GraspEnvironment", "GraspTask", "TaskConfig", "make_environment"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskConfig:
+    """Timing, acquisition and failure criteria of the grasp task.
+
+    Args:
+        control_rate: control steps per second, Hz.
+        sensor_rate: tactile samples per second (a multiple of control_rate), Hz.
+        duration: episode length (the paper's target grasp duration), s.
+        acquisition_force: F* while the grasp is acquired at reset, N.
+        acquisition_time: seconds of closing without gravity, then the same of gravity ramp.
+        slip_limit: the object counts as lost beyond this displacement in the hand, mm.
+    """
+
+    control_rate: float = 10.0
+    sensor_rate: float = 100.0
+    duration: float = 25.0
+    acquisition_force: float = 5.0
+    acquisition_time: float = 0.5
+    slip_limit: float = 10.0
+
+    def __post_init__(self) -> None:
+        ratio = self.sensor_rate / self.control_rate
+        if not self.control_rate > 0 or abs(ratio - round(ratio)) > 1e-9 or ratio < 1:
+            raise ValueError(
+                "task.sensor_rate must be a positive multiple of task.control_rate, got "
+                f"{self.sensor_rate} Hz and {self.control_rate} Hz"
+            )
+        if not self.slip_limit > 0:
+            raise ValueError(f"task.slip_limit must be > 0 mm, got {self.slip_limit}")
+
+    @property
+    def samples_per_step(self) -> int:
+        return int(round(self.sensor_rate / self.control_rate))
+
+
+class GraspTask(base.Task):
+    """Hold a cuboid in a fingertip grasp while the base performs a motion."""
+
+    def __init__(
+        self,
+        physics: GraspPhysics,
+        scene: SceneConfig,
+        task: TaskConfig | None = None,
+        controller: ControllerConfig | None = None,
+        random=None,
+    ):
+        super().__init__(random=random)
+        self.scene = scene
+        self.cfg = task or TaskConfig()
+        self.controller_cfg = controller or ControllerConfig()
+        self.targets: GraspTargets = solve_grasp_targets(physics.model.ptr, scene.size)[0]
+        self.fingers = FingerForceController(physics, self.targets, self.controller_cfg)
+        self.base = BaseDriver(physics, wrist_pivot(), self.controller_cfg.base_bandwidth)
+        dt = physics.model.opt.timestep
+        self.physics_steps_per_sample = max(1, int(round(1.0 / (self.cfg.sensor_rate * dt))))
+        self._gravity = physics.model.opt.gravity.copy()
+        self._window: dict[str, np.ndarray] = {}
+        self._lost = False
+        self._slip = 0.0
+        self._rel0 = np.zeros(3)
+
+    # --- dm_control Task API ---
+    def action_spec(self, physics):
+        hi = np.array([0.5, 0.5, 0.5, 3.0, 3.0, 3.0, self.controller_cfg.max_grasp_force])
+        lo = -hi
+        lo[6] = 0.0
+        return specs.BoundedArray((7,), np.float64, lo, hi, name="action")
+
+    def initialize_episode(self, physics: GraspPhysics) -> None:
+        self.acquire(physics)
+        super().initialize_episode(physics)
+
+    def before_step(self, action, physics: GraspPhysics) -> None:
+        action = np.asarray(action, dtype=float)
+        self.base.command(physics, action[:6], 1.0 / self.cfg.control_rate)
+        self.fingers.set_grasp_force(action[6])
+
+    def after_step(self, physics: GraspPhysics) -> None:
+        pass
+
+    def get_observation(self, physics: GraspPhysics):
+        obs = collections.OrderedDict(self._window)
+        obs["qpos"] = physics.hand_qpos()
+        obs["object_position"] = physics.object_position()
+        obs["object_quaternion"] = physics.object_quaternion()
+        obs["object_velocity"] = physics.object_velocity()
+        obs["slip"] = np.array([self._slip])
+        obs["lost"] = np.array([float(self._lost)])
+        return obs
+
+    def get_reward(self, physics):
+        return 0.0
+
+    def get_termination(self, physics):
+        return 0.0 if self._lost else None
+
+    # --- grasp physics ---
+    def acquire(self, physics: GraspPhysics) -> None:
+        """Close the fingertips on the object without gravity, then ramp gravity in.
+
+        Deterministic: every episode starts from the same state (hand in the nominal pinch posture,
+        pads retracted, object at the origin, at rest); nothing is welded.
+        """
+        m, d = physics.model, physics.data
+        with physics.reset_context():
+            d.qpos[:] = m.qpos0
+            d.qvel[:] = 0
+            for fi, q in zip(physics.index.fingers, self.targets.posture, strict=True):
+                d.qpos[fi.qpos] = q
+            i = physics.index.object_qpos
+            d.qpos[i : i + 3] = self.scene.object_offset
+            d.qpos[i + 3 : i + 7] = (1, 0, 0, 0)
+        self.fingers.reset(depth=np.full(len(self.targets.push), -0.002))
+        self.base.reset(physics)
+        self.fingers.set_grasp_force(self.cfg.acquisition_force)
+        n = int(round(self.cfg.acquisition_time * self.cfg.sensor_rate))
+        m.opt.gravity[:] = 0.0
+        try:
+            for k in range(2 * n):
+                m.opt.gravity[:] = self._gravity * min(1.0, max(0.0, (k - n) / n * 1.5))
+                self._substep(physics)
+        finally:
+            m.opt.gravity[:] = self._gravity
+        self._rel0 = self._object_in_hand(physics)
+        self._lost = False
+        self._slip = 0.0
+        self._window = self._empty_window()
+
+    def run_control_period(self, physics: GraspPhysics) -> None:
+        """Advance one control period at the sensor rate, recording the tactile window."""
+        w = self.cfg.samples_per_step
+        win = self._empty_window()
+        for k in range(w):
+            self._substep(physics)
+            contact, force, pos = physics.tip_contacts()
+            win["tactile_force"][k] = force
+            win["tactile_position"][k] = pos
+            win["tactile_contact"][k] = contact
+            win["tactile_time"][k] = physics.data.time
+            if contact.sum() < 2:
+                win["_few_contacts"][k] = True
+        if physics.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
+            raise RuntimeError(
+                "MuJoCo reported an unstable simulation (bad qacc); lower scene.timestep"
+            )
+        self._slip = float(np.linalg.norm(self._object_in_hand(physics) - self._rel0)) * 1000
+        if self._slip > self.cfg.slip_limit or win["_few_contacts"].all():
+            self._lost = True
+        del win["_few_contacts"]
+        self._window = win
+
+    def _substep(self, physics: GraspPhysics) -> None:
+        dt = physics.model.opt.timestep * self.physics_steps_per_sample
+        self.base.apply(physics, physics.data.time + 0.5 * dt)
+        self.fingers.apply(physics, dt)
+        mujoco.mj_step(physics.model.ptr, physics.data.ptr, self.physics_steps_per_sample)
+
+    def _object_in_hand(self, physics: GraspPhysics) -> np.ndarray:
+        """Object centre relative to the mean pad point, hand-mount frame, m."""
+        _, rot = physics.mount_pose()
+        d = physics.data
+        pads = np.stack(
+            [
+                d.xpos[fi.body] + d.xmat[fi.body].reshape(3, 3) @ p
+                for fi, p in zip(physics.index.fingers, self.targets.pad_local, strict=True)
+            ]
+        )
+        return rot.T @ (physics.object_position() - pads.mean(0))
+
+    def _empty_window(self) -> dict[str, np.ndarray]:
+        w, f = self.cfg.samples_per_step, len(self.targets.push)
+        return {
+            "tactile_force": np.zeros((w, f, 3)),
+            "tactile_position": np.zeros((w, f, 3)),
+            "tactile_contact": np.zeros((w, f), dtype=bool),
+            "tactile_time": np.zeros(w),
+            "_few_contacts": np.zeros(w, dtype=bool),
+        }
+
+
+class GraspEnvironment(control.Environment):
+    """``control.Environment`` whose step runs the task's sensor-rate control period."""
+
+    def step(self, action):
+        if self._reset_next_step:
+            self._reset_next_step = False
+            return self.reset()
+        self._task.before_step(action, self._physics)
+        self._task.run_control_period(self._physics)
+        self._task.after_step(self._physics)
+        reward = self._task.get_reward(self._physics)
+        observation = self._task.get_observation(self._physics)
+        self._step_count += 1
+        discount = self._task.get_termination(self._physics)
+        if discount is not None:
+            self._reset_next_step = True
+            return dm_env.termination(reward, observation)
+        if self._step_count >= self._step_limit:
+            self._reset_next_step = True
+            return dm_env.truncation(reward, observation)
+        return dm_env.transition(reward, observation)
+
+
+def make_environment(
+    scene: SceneConfig | None = None,
+    task: TaskConfig | None = None,
+    controller: ControllerConfig | None = None,
+    seed: int | None = None,
+) -> GraspEnvironment:
+    """Build the dm_control grasp environment."""
+    scene = scene or SceneConfig()
+    task = task or TaskConfig()
+    physics = GraspPhysics.from_xml_string(build_scene_xml(scene))
+    physics.legacy_step = False
+    grasp = GraspTask(physics, scene, task, controller, random=seed)
+    env = GraspEnvironment(
+        physics, grasp, time_limit=task.duration, control_timestep=1.0 / task.control_rate
+    )
+    return env

@@ -1,0 +1,69 @@
+"""Fixed-force trials: the building block of the paper's Fig. 3 analysis, the demo and benchmarks."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from envs.shadow_hand.task import GraspEnvironment
+from torchrl_energy.motion import NominalMotion
+
+__all__ = ["TrialResult", "run_fixed_force_trial"]
+
+
+@dataclasses.dataclass
+class TrialResult:
+    """Outcome of one trial.
+
+    Attributes:
+        grasp_duration: time until the object was lost, or the full duration if held, s.
+        held: the object was held for the whole trial.
+        max_slip: largest object displacement in the hand, mm.
+        final_slip: displacement at the end, mm.
+        mean_normal: time-mean realized normal force per fingertip over the trial, N.
+        steps: control steps run.
+    """
+
+    grasp_duration: float
+    held: bool
+    max_slip: float
+    final_slip: float
+    mean_normal: np.ndarray
+    steps: int
+
+
+def run_fixed_force_trial(
+    env: GraspEnvironment, motion: NominalMotion | None, grasp_force: float
+) -> TrialResult:
+    """Run one episode at a constant grasp force F* while ``motion`` drives the centroid."""
+    ts = env.reset()
+    task = env.task
+    period = 1.0 / task.cfg.control_rate
+    n_steps = int(round(task.cfg.duration * task.cfg.control_rate))
+    if motion is not None:
+        times = torch.arange(1, n_steps + 1, dtype=torch.float64) * period
+        commands = motion.command(times).numpy()
+    else:
+        commands = np.zeros((n_steps, 6))
+    action = np.zeros(7)
+    action[6] = grasp_force
+    max_slip, normals, k = 0.0, [], 0
+    for k in range(n_steps):
+        action[:6] = commands[k]
+        ts = env.step(action)
+        max_slip = max(max_slip, float(ts.observation["slip"][0]))
+        normals.append(task.fingers.measured_normal(env.physics))
+        if ts.last():
+            break
+    lost = bool(ts.observation["lost"][0])
+    steps = k + 1
+    return TrialResult(
+        grasp_duration=(steps if lost else n_steps) * period,
+        held=not lost,
+        max_slip=max_slip,
+        final_slip=float(ts.observation["slip"][0]),
+        mean_normal=np.mean(normals, axis=0),
+        steps=steps,
+    )
