@@ -24,7 +24,7 @@ test: setup
 	$(VPY) -m pytest -q
 
 demo: setup
-	$(VPY) -m torchrl_energy.cli demo
+	$(VPY) -m envs.shadow_hand.demo
 
 lint: setup
 	$(VENV)/bin/ruff check --fix .

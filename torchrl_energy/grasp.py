@@ -6,8 +6,8 @@ c, the grasp matrix G (6 x 3n) maps stacked fingertip forces to the net wrench o
     G = [[I, I, ..., I], [[p_1 - c]x, ..., [p_n - c]x]].
 
 A force set in the null space of G squeezes the object without pushing or twisting it (a pure
-internal force). Following the grasp-force optimisation literature (Buss, Hashimoto & Moore, "Dextrous
-hand grasping force optimization", IEEE T-RA 1996; Kerr & Roth 1986), the distribution is
+internal force). Following the grasp-force optimisation literature (Kerr & Roth 1986; Buss,
+Hashimoto & Moore, "Dextrous hand grasping force optimization", IEEE T-RA 1996), the distribution is
 
     f_i = internal_i(F*) + load_i,  internal = s * (I - G^+ G) [d_1, ..., d_n] ,
     load = G^+ [m (a - g); 0],

@@ -102,7 +102,7 @@ class BaseDriver:
         now = physics.data.time
         q, v = self.planned(now)
         self.q0, self.v0, self.t0 = q, v, now
-        qd_target = self._joint_velocity(q, np.asarray(u_motion, dtype=float))
+        qd_target = self._joint_velocity(q, v, np.asarray(u_motion, dtype=float), period)
         self.acc = (qd_target - v) / period
 
     def planned(self, t: float) -> tuple[np.ndarray, np.ndarray]:
@@ -117,16 +117,21 @@ class BaseDriver:
         err_v = v_des - d.qvel[self._dadr]
         d.ctrl[self._act] = self._armature * self.acc + self._kp * err_q + self._kd * err_v
 
-    def _joint_velocity(self, q: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Base joint rates that give the grasp centroid velocity v and angular velocity w."""
+    def _joint_velocity(
+        self, q: np.ndarray, v: np.ndarray, u: np.ndarray, period: float
+    ) -> np.ndarray:
+        """Base joint rates at the end of the period that give the centroid velocity v_C and
+        angular velocity w there (hinge angles predicted for that instant)."""
         v_c, w = u[:3], u[3:]
         a, b = q[3], q[4]
         ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
         # w = da e_x + db Rx(a) e_y + dc Rx(a) Ry(b) e_z  (hinges x, then y, then z)
         e = np.array([[1.0, 0.0, sb], [0.0, ca, -sa * cb], [0.0, sa, ca * cb]])
         rates = np.linalg.solve(e, w)
-        # The centroid is the world origin at reset; the hinges pivot about the wrist.
-        rot = _rot_xyz(q[3], q[4], q[5])
+        # The centroid is the world origin at reset; the hinges pivot about the wrist. Constant
+        # acceleration over the period: the angles advance by the mean of the two rates.
+        angles = q[3:] + 0.5 * (v[3:] + rates) * period
+        rot = _rot_xyz(*angles)
         lever = rot @ (-self._pivot0)  # centroid - pivot
         v_slide = v_c - np.cross(w, lever)
         return np.concatenate([v_slide, rates])
@@ -221,7 +226,11 @@ class FingerForceController:
         lhs = np.einsum("fij,fkj->fik", jac, jac) + cfg.ik_damping * np.eye(3)
         sol = np.linalg.solve(lhs, np.stack([err, jb], axis=-1))  # [F, 3, 2]
         jt = jac.transpose(0, 2, 1)
-        dq = np.einsum("fji,fi->fj", jt, sol[..., 0]) + bias - np.einsum("fji,fi->fj", jt, sol[..., 1])
+        dq = (
+            np.einsum("fji,fi->fj", jt, sol[..., 0])
+            + bias
+            - np.einsum("fji,fi->fj", jt, sol[..., 1])
+        )
         target = np.clip(q + dq, self._ctrl_lo_pad, self._ctrl_hi_pad)
         d.ctrl[self._act_flat] = target[self._pad_mask.astype(bool)]
 

@@ -3,9 +3,9 @@
 The hand comes from the ``gymnasium-robotics`` package (Apache-2.0, its ``LICENSE.md`` travels with
 the installed assets; nothing is copied into this repository). The scene is built at run time:
 
-* the Shadow Hand, palm down, fingers pointing along world +x, mounted on a 6-DoF base
-  (slides x, y, z then hinges x, y, z pivoting about the wrist) that performs the nominal motions;
-* a free rigid cuboid held below the palm by the thumb against the first, middle and ring fingertips;
+* the Shadow Hand, palm down, wrist locked, mounted on a 6-DoF base (slides x, y, z then hinges
+  x, y, z pivoting about the wrist) that performs the nominal motions;
+* a free rigid cuboid held below the palm by the thumb against the first and middle fingertips;
 * a MuJoCo ``contact`` sensor per fingertip (net force on the object and force-weighted contact
   point, world frame).
 

@@ -1,4 +1,4 @@
-"""Fixed-force trials: the building block of the paper's Fig. 3 analysis, the demo and benchmarks."""
+"""Fixed-force trials: the building block of the Fig. 3 analysis, the demo and the benchmarks."""
 
 from __future__ import annotations
 
@@ -24,6 +24,9 @@ class TrialResult:
         final_slip: displacement at the end, mm.
         mean_normal: time-mean realized normal force per fingertip over the trial, N.
         steps: control steps run.
+        trace: per-step time series when recorded (``record=True``): ``time`` [T] s, ``slip``
+            [T] mm, ``normal`` [T, F] N, ``object_position`` [T, 3] m, ``contact_position``
+            [T, F, 3] m, ``contact_force`` [T, F, 3] N (last sample of each window).
     """
 
     grasp_duration: float
@@ -32,10 +35,14 @@ class TrialResult:
     final_slip: float
     mean_normal: np.ndarray
     steps: int
+    trace: dict[str, np.ndarray] | None = None
 
 
 def run_fixed_force_trial(
-    env: GraspEnvironment, motion: NominalMotion | None, grasp_force: float
+    env: GraspEnvironment,
+    motion: NominalMotion | None,
+    grasp_force: float,
+    record: bool = False,
 ) -> TrialResult:
     """Run one episode at a constant grasp force F* while ``motion`` drives the centroid."""
     ts = env.reset()
@@ -50,11 +57,20 @@ def run_fixed_force_trial(
     action = np.zeros(7)
     action[6] = grasp_force
     max_slip, normals, k = 0.0, [], 0
+    trace: dict[str, list] = {k: [] for k in ("time", "slip", "object_position")}
+    trace.update(contact_position=[], contact_force=[])
     for k in range(n_steps):
         action[:6] = commands[k]
         ts = env.step(action)
-        max_slip = max(max_slip, float(ts.observation["slip"][0]))
+        obs = ts.observation
+        max_slip = max(max_slip, float(obs["slip"][0]))
         normals.append(task.fingers.measured_normal(env.physics))
+        if record:
+            trace["time"].append((k + 1) * period)
+            trace["slip"].append(float(obs["slip"][0]))
+            trace["object_position"].append(obs["object_position"])
+            trace["contact_position"].append(obs["tactile_position"][-1])
+            trace["contact_force"].append(obs["tactile_force"][-1])
         if ts.last():
             break
     lost = bool(ts.observation["lost"][0])
@@ -66,4 +82,7 @@ def run_fixed_force_trial(
         final_slip=float(ts.observation["slip"][0]),
         mean_normal=np.mean(normals, axis=0),
         steps=steps,
+        trace={k: np.asarray(v) for k, v in trace.items()} | {"normal": np.asarray(normals)}
+        if record
+        else None,
     )
