@@ -112,7 +112,7 @@ class BaseDriver:
     def apply(self, physics: GraspPhysics, t_mid: float) -> None:
         """Set the base forces for the next sensor interval (evaluated at its midpoint)."""
         q_des, v_des = self.planned(t_mid)
-        d = physics.data
+        d = physics.data.ptr
         err_q = q_des - d.qpos[self._qadr]
         err_v = v_des - d.qvel[self._dadr]
         d.ctrl[self._act] = self._armature * self.acc + self._kp * err_q + self._kd * err_v
@@ -177,6 +177,8 @@ class FingerForceController:
             lo[i, :k], hi[i, :k] = ctrlrange[fi.actuators, 0], ctrlrange[fi.actuators, 1]
         self._ctrl_lo_pad, self._ctrl_hi_pad = lo, hi
         self._act_flat = np.concatenate([fi.actuators for fi in self._fingers])
+        self._active = self._pad_mask.astype(bool)
+        self._damping = cfg.ik_damping * np.eye(3)
         self.reset()
 
     def reset(self, depth: np.ndarray | None = None) -> None:
@@ -188,13 +190,17 @@ class FingerForceController:
         f = float(np.clip(grasp_force, 0.0, self.cfg.max_grasp_force))
         self.desired = f * self._shares
 
-    def measured_normal(self, physics: GraspPhysics) -> np.ndarray:
-        """Normal force of each fingertip along its push direction, N ([F])."""
-        _, force, _ = physics.tip_contacts()
+    def measured_normal(self, physics: GraspPhysics, force: np.ndarray | None = None) -> np.ndarray:
+        """Normal force of each fingertip along its push direction, N ([F]).
+
+        ``force``: fingertip forces on the object [F, 3] already read from the sensors.
+        """
+        if force is None:
+            force = physics.tip_contacts()[1]
         rot = physics.data.xmat[physics.index.mount_body].reshape(3, 3)
         return np.einsum("ij,ij->i", force, self.targets.push @ rot.T)
 
-    def apply(self, physics: GraspPhysics, dt: float) -> None:
+    def apply(self, physics: GraspPhysics, dt: float, force: np.ndarray | None = None) -> None:
         """One sensor-rate update: force loop, Cartesian targets, IK, actuator targets.
 
         All fingers are solved in one batch: Jacobians are padded to the thumb's 5 columns (zero
@@ -204,7 +210,7 @@ class FingerForceController:
         """
         m, d = physics.model.ptr, physics.data.ptr
         cfg = self.cfg
-        normal = self.measured_normal(physics)
+        normal = self.measured_normal(physics, force)
         depth = self.depth + cfg.force_gain * dt * (self.desired - normal)
         depth -= (depth @ self._common) * self._common
         self.depth = np.clip(depth, *cfg.depth_limits)
@@ -223,7 +229,7 @@ class FingerForceController:
         err = goal - self._points
         bias = cfg.posture_gain * (self._posture_pad - q) * self._bias_mask
         jb = np.einsum("fij,fj->fi", jac, bias)
-        lhs = np.einsum("fij,fkj->fik", jac, jac) + cfg.ik_damping * np.eye(3)
+        lhs = np.einsum("fij,fkj->fik", jac, jac) + self._damping
         sol = np.linalg.solve(lhs, np.stack([err, jb], axis=-1))  # [F, 3, 2]
         jt = jac.transpose(0, 2, 1)
         dq = (
@@ -232,7 +238,7 @@ class FingerForceController:
             - np.einsum("fji,fi->fj", jt, sol[..., 1])
         )
         target = np.clip(q + dq, self._ctrl_lo_pad, self._ctrl_hi_pad)
-        d.ctrl[self._act_flat] = target[self._pad_mask.astype(bool)]
+        d.ctrl[self._act_flat] = target[self._active]
 
     def _pad_world(self, d, i: int) -> np.ndarray:
         body = self._fingers[i].body

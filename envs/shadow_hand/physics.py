@@ -90,6 +90,7 @@ class SceneIndex:
         self.hand_qpos = np.array([model.jnt_qposadr[j] for j in hand_joints])
         # sensordata slices: per finger [found, fx, fy, fz, px, py, pz]
         self.tip_sensor = np.array([fi.sensor for fi in self.fingers])
+        self.tip_block = self.tip_sensor[:, None] + np.arange(7)
 
 
 class GraspPhysics(dm_mujoco.Physics):
@@ -149,5 +150,5 @@ class GraspPhysics(dm_mujoco.Physics):
 
         Values are those of the last forward pass (the state at the start of the last step).
         """
-        block = self.data.sensordata[self.index.tip_sensor[:, None] + np.arange(7)]
+        block = self.data.ptr.sensordata[self.index.tip_block]
         return block[:, 0] > 0, block[:, 1:4], block[:, 4:7]

@@ -94,6 +94,7 @@ class GraspTask(base.Task):
         self.base = BaseDriver(physics, wrist_pivot(), self.controller_cfg.base_bandwidth)
         dt = physics.model.opt.timestep
         self.physics_steps_per_sample = max(1, int(round(1.0 / (self.cfg.sensor_rate * dt))))
+        self._sample_dt = dt * self.physics_steps_per_sample
         self._gravity = physics.model.opt.gravity.copy()
         self._window: dict[str, np.ndarray] = {}
         self._lost = False
@@ -151,6 +152,7 @@ class GraspTask(base.Task):
             i = physics.index.object_qpos
             d.qpos[i : i + 3] = self.scene.object_offset
             d.qpos[i + 3 : i + 7] = (1, 0, 0, 0)
+        self._last_contacts = physics.tip_contacts()
         self.fingers.reset(depth=np.full(len(self.targets.push), -0.002))
         self.base.reset(physics)
         self.fingers.set_grasp_force(self.cfg.acquisition_force)
@@ -173,7 +175,7 @@ class GraspTask(base.Task):
         win = self._empty_window()
         for k in range(w):
             self._substep(physics)
-            contact, force, pos = physics.tip_contacts()
+            contact, force, pos = self._last_contacts
             win["tactile_force"][k] = force
             win["tactile_position"][k] = pos
             win["tactile_contact"][k] = contact
@@ -191,10 +193,13 @@ class GraspTask(base.Task):
         self._window = win
 
     def _substep(self, physics: GraspPhysics) -> None:
-        dt = physics.model.opt.timestep * self.physics_steps_per_sample
-        self.base.apply(physics, physics.data.time + 0.5 * dt)
-        self.fingers.apply(physics, dt)
-        mujoco.mj_step(physics.model.ptr, physics.data.ptr, self.physics_steps_per_sample)
+        """Controller update on the latest sensor sample, then physics to the next sample."""
+        d = physics.data.ptr
+        dt = self._sample_dt
+        self.fingers.apply(physics, dt, self._last_contacts[1])
+        self.base.apply(physics, d.time + 0.5 * dt)
+        mujoco.mj_step(physics.model.ptr, d, self.physics_steps_per_sample)
+        self._last_contacts = physics.tip_contacts()
 
     def _object_in_hand(self, physics: GraspPhysics) -> np.ndarray:
         """Object centre relative to the mean pad point, hand-mount frame, m."""
