@@ -232,11 +232,7 @@ class FingerForceController:
         lhs = np.einsum("fij,fkj->fik", jac, jac) + self._damping
         sol = np.linalg.solve(lhs, np.stack([err, jb], axis=-1))  # [F, 3, 2]
         jt = jac.transpose(0, 2, 1)
-        dq = (
-            np.einsum("fji,fi->fj", jt, sol[..., 0])
-            + bias
-            - np.einsum("fji,fi->fj", jt, sol[..., 1])
-        )
+        dq = np.einsum("fji,fi->fj", jt, sol[..., 0] - sol[..., 1]) + bias
         target = np.clip(q + dq, self._ctrl_lo_pad, self._ctrl_hi_pad)
         d.ctrl[self._act_flat] = target[self._active]
 

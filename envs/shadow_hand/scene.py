@@ -49,7 +49,8 @@ __all__ = [
     "wrist_pivot",
 ]
 
-# Fingertips that grasp (thumb first: it opposes the others). The little finger stays open.
+# Fingertips that grasp (thumb first: it opposes the others). Ring and little fingers stay open:
+# on this hand the ring fingertip cannot reach the face the thumb opposes.
 GRASP_FINGERS: tuple[str, ...] = ("th", "ff", "mf")
 FINGERS: tuple[str, ...] = ("th", "ff", "mf", "rf", "lf")
 BASE_JOINTS: tuple[str, ...] = ("base_x", "base_y", "base_z", "base_rx", "base_ry", "base_rz")

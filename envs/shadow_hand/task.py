@@ -97,6 +97,7 @@ class GraspTask(base.Task):
         self._sample_dt = dt * self.physics_steps_per_sample
         self._gravity = physics.model.opt.gravity.copy()
         self._window: dict[str, np.ndarray] = {}
+        self._last_contacts = physics.tip_contacts()  # latest sensor sample (flag, force, pos)
         self._lost = False
         self._slip = 0.0
         self._rel0 = np.zeros(3)
