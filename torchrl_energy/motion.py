@@ -11,10 +11,13 @@ start whenever phi is a multiple of 2 pi.
 * ``y_rotate``: Theta = [0, A sin phi, 0] (A in rad) about a pivot offset from the centroid, so
   C = pivot + R_y(theta) (C_0 - pivot) moves on an arc (the hand turns about its wrist).
 
-Peak centroid accelerations at the defaults (period 0.8 s, omega = 7.85 rad/s): Z-lift and
-XZ-circle 4 cm -> A omega^2 = 2.47 m/s^2; Y-rotate 25 deg about a wrist 11 cm away -> about
-1.9 m/s^2 (tangential, plus centripetal). Inertial loads are then a quarter of the weight: the
-holding force depends on the motion (``shared/NOTES.md``, third prototype).
+Default periods differ per motion (``DEFAULT_PERIOD``) so that each loads the grasp differently:
+Z-lift 4 cm at 0.8 s -> peak A omega^2 = 2.47 m/s^2; XZ-circle 4 cm at 0.7 s -> 3.22 m/s^2 (and a
+horizontal load the squeeze must carry); Y-rotate 25 deg about the wrist (11 cm lever) at 1.2 s
+-> 1.4 m/s^2 but a gravity direction that turns 25 deg in the hand. Inertial loads are then a
+quarter to a third of the weight, so the holding force depends on the motion. Y-rotate is slower
+because at 0.8-1.0 s the simulated box creeps in the hand at every force (a soft-contact solver
+effect, see ``docs/RESULTS.md``).
 
 The control signal of a step is u = [v_C (3), omega_C (3)] at the *end* of the control period
 (`command`); a controller that ramps linearly to it tracks C(t) with piecewise-constant
@@ -28,9 +31,10 @@ import math
 
 import torch
 
-__all__ = ["MOTIONS", "NominalMotion", "MotionState"]
+__all__ = ["DEFAULT_PERIOD", "MOTIONS", "NominalMotion", "MotionState"]
 
 MOTIONS = ("z_lift", "xz_circle", "y_rotate")
+DEFAULT_PERIOD = {"z_lift": 0.8, "xz_circle": 0.7, "y_rotate": 1.2}  # s
 
 
 @dataclasses.dataclass
@@ -52,20 +56,22 @@ class NominalMotion:
         kind: one of ``MOTIONS``.
         amplitude: m for ``z_lift`` / ``xz_circle`` (half the peak-to-peak travel / the radius),
             rad for ``y_rotate``. Default per kind when None: 0.04 m, 0.04 m, 25 deg.
-        period: s, > 0.
+        period: s, > 0. Default per kind when None: ``DEFAULT_PERIOD``.
         ramp: s, time over which the phase rate rises from 0 to 2 pi / period (>= 0).
         pivot: ``y_rotate`` only: pivot minus centroid at t = 0, world frame, m.
     """
 
     kind: str = "z_lift"
     amplitude: float | None = None
-    period: float = 0.8
+    period: float | None = None
     ramp: float = 0.8
     pivot: tuple[float, float, float] = (-0.061, 0.0, 0.095)
 
     def __post_init__(self) -> None:
         if self.kind not in MOTIONS:
             raise ValueError(f"motion.kind must be one of {MOTIONS}, got {self.kind!r}")
+        if self.period is None:
+            object.__setattr__(self, "period", DEFAULT_PERIOD[self.kind])
         if not self.period > 0:
             raise ValueError(f"motion.period must be > 0 s, got {self.period}")
         if not self.ramp >= 0:

@@ -16,7 +16,9 @@ Physics settings and why (measured in ``shared/NOTES.md``, "Grasp physics"):
 
 * ``implicitfast`` integrator, elliptic friction cones, ``impratio=10``, ``noslip_iterations=5``:
   pyramidal cones grip much more weakly, and impratio 1 / noslip 0 add force-independent creep.
-* Fingertip and object ``solref="0.01 1"``: removes a solver creep under fast rotations.
+* Fingertip and object ``solref="0.004 2"`` (stiff, overdamped; 0.004 s = 2 time steps, the
+  stiffest MuJoCo allows): soft contacts let the box creep in the hand under the wrist rotation
+  whatever the squeeze (0.55 mm/s at "0.01 1", 0.3 mm/s here, measured at 10 N).
 * Friction, condim, solref and solimp are set on the fingertip geoms *and* the object (MuJoCo takes
   the max friction of the two geoms; a class the distal geoms do not inherit never reaches them).
 * Finger actuator stiffness and joint damping x20, force range x3: the original 1 Nm/rad servos
@@ -113,7 +115,7 @@ class SceneConfig:
     finger_kp: float = 20.0
     finger_damping: float = 2.0
     force_scale: float = 3.0
-    contact_solref: tuple[float, float] = (0.01, 1.0)
+    contact_solref: tuple[float, float] = (0.004, 2.0)
     noslip_iterations: int = 5
     impratio: float = 10.0
     object_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
@@ -127,6 +129,12 @@ class SceneConfig:
             raise ValueError(f"scene.friction must be > 0, got {self.friction}")
         if not 0 < self.timestep <= 0.005:
             raise ValueError(f"scene.timestep must be in (0, 0.005] s, got {self.timestep}")
+        if not self.contact_solref[0] >= 2 * self.timestep:
+            raise ValueError(
+                f"scene.contact_solref[0] = {self.contact_solref[0]} s is below 2 x timestep "
+                f"({2 * self.timestep} s), where MuJoCo silently clamps it: raise it or lower "
+                "scene.timestep"
+            )
 
 
 def mount_rotation() -> np.ndarray:
