@@ -6,6 +6,12 @@ full controlled trial (0.9 kg, Z-lift, holding force, controller + sensors at 10
 ``bare_realtime_factor`` = the same for ``mj_step`` alone on that model in the same grasp state.
 ``controller_share`` is the fraction of the controlled trial's wall time not spent in physics.
 
+The TorchRL env (`envs.shadow_hand.ShadowHandGraspEnv`, the same trial through ``env.rollout``
+with the nominal-motion policy) is timed in the same loop: ``env_steps_per_s`` (10 Hz control
+steps per wall second), ``env_overhead`` = env time / controlled-scene time for the same trial
+(target <= 1.5). ``parallel_speedup`` = throughput of a ``ParallelEnv`` of 2 over one env (both
+cores; target >= 1.6 on this 2-core machine), a `torchrl_energy.parallel.SleepingParallelEnv`.
+
     python benchmarks/sim_speed.py [--quick]
 
 The last line of output is one JSON object.
@@ -14,6 +20,7 @@ The last line of output is one JSON object.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import os
 import statistics
@@ -33,10 +40,12 @@ def main(argv: list[str] | None = None) -> dict:
     import mujoco
     import torch
 
+    from envs.shadow_hand.env import make_env
     from envs.shadow_hand.scene import SceneConfig
     from envs.shadow_hand.task import TaskConfig, make_environment
     from envs.shadow_hand.trials import run_fixed_force_trial
-    from torchrl_energy.motion import NominalMotion
+    from torchrl_energy.motion import MotionPolicy, NominalMotion
+    from torchrl_energy.parallel import SleepingParallelEnv
 
     torch.set_num_threads(1)
     duration = 8.0 if args.quick else 25.0
@@ -46,8 +55,18 @@ def main(argv: list[str] | None = None) -> dict:
     m, d = env.physics.model.ptr, env.physics.data.ptr
     n_phys = int(round(duration / m.opt.timestep))
 
-    controlled, bare, held = [], [], []
+    tenv = make_env(mass=0.9, motion=motion, duration=duration, seed=0)
+    policy = MotionPolicy(motion, tenv.control_period, grasp_force=8.0)
+    n_steps = int(round(duration * env.task.cfg.control_rate))
+
+    controlled, bare, held, env_rtf = [], [], [], []
     for _ in range(repeats):
+        t0 = time.perf_counter()
+        rollout = tenv.rollout(n_steps, policy, break_when_any_done=True)
+        wall = time.perf_counter() - t0
+        env_rtf.append(rollout.shape[0] / env.task.cfg.control_rate / wall)
+        held.append(not rollout["next", "terminated"].any().item())
+
         t0 = time.perf_counter()
         result = run_fixed_force_trial(env, motion, 8.0)
         wall = time.perf_counter() - t0
@@ -59,8 +78,31 @@ def main(argv: list[str] | None = None) -> dict:
         mujoco.mj_step(m, d, n_phys)
         bare.append(duration / (time.perf_counter() - t0))
 
+    # ParallelEnv of 2 vs one env, same policy, same number of steps per env
+    par_steps = n_steps if not args.quick else 40
+    penv = SleepingParallelEnv(
+        2, functools.partial(make_env, mass=0.9, motion=motion, duration=duration)
+    )
+    try:
+        penv.set_seed(0)
+        penv.rollout(2, policy)  # start the workers outside the timing
+        single_tp, par_tp = [], []
+        for _ in range(max(2, repeats - 2)):
+            t0 = time.perf_counter()
+            tenv.rollout(par_steps, policy, break_when_any_done=False)
+            single_tp.append(par_steps / (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+            penv.rollout(par_steps, policy, break_when_any_done=False)
+            par_tp.append(2 * par_steps / (time.perf_counter() - t0))
+    finally:
+        penv.close()
+
     rtf, bare_rtf = statistics.median(controlled), statistics.median(bare)
+    env_rate = statistics.median(env_rtf)
     summary = {
+        "env_steps_per_s": round(env_rate * env.task.cfg.control_rate, 1),
+        "env_overhead": round(rtf / env_rate, 3),
+        "parallel_speedup": round(statistics.median(par_tp) / statistics.median(single_tp), 3),
         "realtime_factor": round(rtf, 2),
         "bare_realtime_factor": round(bare_rtf, 2),
         "controller_share": round(1 - rtf / bare_rtf, 3),
@@ -69,6 +111,9 @@ def main(argv: list[str] | None = None) -> dict:
         "all_held": all(held),
         "realtime_factor_runs": [round(x, 2) for x in controlled],
         "bare_realtime_factor_runs": [round(x, 2) for x in bare],
+        "env_realtime_factor_runs": [round(x, 2) for x in env_rtf],
+        "parallel_steps_per_s": [round(x, 1) for x in par_tp],
+        "single_steps_per_s": [round(x, 1) for x in single_tp],
     }
     print(json.dumps(summary))
     return summary

@@ -41,10 +41,18 @@ def test_grasp_acquisition_succeeds_for_every_mass(mass):
 
 
 def test_acquisition_is_deterministic():
-    a, b = make_environment(), make_environment()
+    # without reset jitter every episode starts from the same state, whatever the seed
+    a = make_environment(task=TaskConfig(reset_jitter=0.0), seed=1)
+    b = make_environment(task=TaskConfig(reset_jitter=0.0), seed=2)
     a.reset()
     b.reset()
     np.testing.assert_array_equal(a.physics.data.qpos, b.physics.data.qpos)
+    # with it, the seed decides the start
+    c, d, e = (make_environment(seed=s) for s in (7, 7, 8))
+    for env in (c, d, e):
+        env.reset()
+    np.testing.assert_array_equal(c.physics.data.qpos, d.physics.data.qpos)
+    assert not np.array_equal(c.physics.data.qpos, e.physics.data.qpos)
 
 
 @pytest.mark.parametrize("grasp_force", [3.0, 5.0, 9.0])

@@ -30,8 +30,10 @@ import dataclasses
 import math
 
 import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["DEFAULT_PERIOD", "MOTIONS", "NominalMotion", "MotionState"]
+__all__ = ["DEFAULT_PERIOD", "MOTIONS", "MotionPolicy", "NominalMotion", "MotionState"]
 
 MOTIONS = ("z_lift", "xz_circle", "y_rotate")
 DEFAULT_PERIOD = {"z_lift": 0.8, "xz_circle": 0.7, "y_rotate": 1.2}  # s
@@ -148,3 +150,41 @@ class NominalMotion:
         """Largest |C''(t)| over one steady-state period, m/s^2."""
         t = self.ramp + torch.linspace(0, self.period, samples, dtype=torch.float64)
         return float(self.state(t).acceleration.norm(dim=-1).max())
+
+
+class MotionPolicy(TensorDictModuleBase):
+    """TensorDict policy: the nominal motion drives ``action[..., :6]``, F* is constant.
+
+    Reads the tactile sample times of the last window (``time_key``, ``[*B, W]``) and writes
+    ``action`` ``[*B, 7]`` = [v_C, omega_C] at the end of the next control period and
+    ``grasp_force`` in the last entry (the fixed-force baseline; a planner downstream in a
+    ``TensorDictSequential`` overwrites ``action[..., 6]``).
+    """
+
+    def __init__(
+        self,
+        motion: NominalMotion,
+        control_period: float = 0.1,
+        grasp_force: float = 0.0,
+        time_key: str | tuple[str, ...] = ("tactile", "time"),
+        action_key: str | tuple[str, ...] = "action",
+    ):
+        super().__init__()
+        if not control_period > 0:
+            raise ValueError(f"control_period must be > 0 s, got {control_period}")
+        if not (math.isfinite(grasp_force) and grasp_force >= 0):
+            raise ValueError(f"grasp_force must be a finite force >= 0 N, got {grasp_force}")
+        self.motion = motion
+        self.control_period = control_period
+        self.grasp_force = grasp_force
+        self.time_key, self.action_key = time_key, action_key
+        self.in_keys = [time_key]
+        self.out_keys = [action_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        time = tensordict.get(self.time_key)
+        t_next = time[..., -1].to(torch.float64) + self.control_period
+        u = self.motion.command(t_next)
+        force = torch.full_like(u[..., :1], self.grasp_force)
+        tensordict.set(self.action_key, torch.cat([u, force], -1).to(time.dtype))
+        return tensordict

@@ -91,6 +91,7 @@ class SceneIndex:
         # sensordata slices: per finger [found, fx, fy, fz, px, py, pz]
         self.tip_sensor = np.array([fi.sensor for fi in self.fingers])
         self.tip_block = self.tip_sensor[:, None] + np.arange(7)
+        self.tip_bodies = np.array([fi.body for fi in self.fingers])
 
 
 class GraspPhysics(dm_mujoco.Physics):
@@ -142,6 +143,13 @@ class GraspPhysics(dm_mujoco.Physics):
 
     def base_qvel(self) -> np.ndarray:
         return self.data.qvel[self.index.base_dofs].copy()
+
+    def fingertip_frames(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per grasping fingertip: distal body position [F, 3] (world, m) and rotation [F, 3, 3]
+        (world <- fingertip), by forward kinematics of the current joint positions (the last
+        forward pass, the same instant as the contact sensors)."""
+        b = self.index.tip_bodies
+        return self.data.xpos[b].copy(), self.data.xmat[b].reshape(-1, 3, 3).copy()
 
     # --- fingertip contact sensors ---
     def tip_contacts(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

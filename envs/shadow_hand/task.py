@@ -6,9 +6,15 @@ fingertip contact sensors are recorded into the window that the step emits.
 
 Observations (numpy, per step):
     ``tactile_force`` [W, F, 3] force on the object per fingertip, world, N;
-    ``tactile_position`` [W, F, 3] contact point, world, m; ``tactile_contact`` [W, F];
-    ``tactile_time`` [W] s; ``qpos`` [22] hand joints;
-    ``object_position`` [3], ``object_quaternion`` [4], ``object_velocity`` [6] (privileged);
+    ``tactile_location`` [W, F, 3] contact point in the fingertip (distal body) frame, m: what a
+    fingertip tactile sensor reports; ``pad_position`` [W, F, 3] and ``pad_rotation`` [W, F, 3, 3]
+    the fingertip frames (world <- fingertip) by forward kinematics of the joint positions;
+    ``tactile_position`` [W, F, 3] the simulator's contact point, world, m (for checks only);
+    ``tactile_contact`` [W, F]; ``tactile_time`` [W] s since the grasp was acquired (the instant
+    of the sample: sensors, contact points and kinematics all come from the same forward pass);
+    ``qpos`` [22] hand joints;
+    ``object_position`` [3], ``object_quaternion`` [4], ``object_velocity`` [6] and
+    ``object_position_window`` [W, 3] (the object centre at each sample) (privileged);
     ``slip`` [1] mm, object displacement relative to the grasp centroid since acquisition, in the
     hand frame (privileged); ``lost`` [1] 1.0 once the object is lost.
 The reward is 0: this env computes no energy (the energy transforms do, downstream).
@@ -50,6 +56,9 @@ class TaskConfig:
         acquisition_force: F* while the grasp is acquired at reset, N.
         acquisition_time: seconds of closing without gravity, then the same of gravity ramp.
         slip_limit: the object counts as lost beyond this displacement in the hand, mm.
+        reset_jitter: standard deviation of a random offset of the object's start position (each
+            axis, m), drawn from the task's seeded random state; 0 starts every episode from the
+            same state. The only source of randomness in the simulation itself.
     """
 
     control_rate: float = 10.0
@@ -58,6 +67,7 @@ class TaskConfig:
     acquisition_force: float = 5.0
     acquisition_time: float = 0.5
     slip_limit: float = 10.0
+    reset_jitter: float = 0.0005
 
     def __post_init__(self) -> None:
         ratio = self.sensor_rate / self.control_rate
@@ -68,6 +78,8 @@ class TaskConfig:
             )
         if not self.slip_limit > 0:
             raise ValueError(f"task.slip_limit must be > 0 mm, got {self.slip_limit}")
+        if not 0 <= self.reset_jitter <= 0.003:
+            raise ValueError(f"task.reset_jitter must be in [0, 0.003] m, got {self.reset_jitter}")
 
     @property
     def samples_per_step(self) -> int:
@@ -101,6 +113,7 @@ class GraspTask(base.Task):
         self._lost = False
         self._slip = 0.0
         self._rel0 = np.zeros(3)
+        self._t0 = 0.0
 
     # --- dm_control Task API ---
     def action_spec(self, physics):
@@ -124,6 +137,7 @@ class GraspTask(base.Task):
     def get_observation(self, physics: GraspPhysics):
         obs = collections.OrderedDict(self._window)
         obs["qpos"] = physics.hand_qpos()
+        obs["object_position_window"] = obs.pop("object_position")
         obs["object_position"] = physics.object_position()
         obs["object_quaternion"] = physics.object_quaternion()
         obs["object_velocity"] = physics.object_velocity()
@@ -141,8 +155,10 @@ class GraspTask(base.Task):
     def acquire(self, physics: GraspPhysics) -> None:
         """Close the fingertips on the object without gravity, then ramp gravity in.
 
-        Deterministic: every episode starts from the same state (hand in the nominal pinch posture,
-        pads retracted, object at the origin, at rest); nothing is welded.
+        Deterministic for a given random state: every episode starts with the hand in the nominal
+        pinch posture, pads retracted, the object at rest at ``scene.object_offset`` plus the seeded
+        ``reset_jitter``; nothing is welded. The last control period is recorded as the first
+        window, and episode time 0 is its last sample.
         """
         m, d = physics.model, physics.data
         with physics.reset_context():
@@ -151,47 +167,67 @@ class GraspTask(base.Task):
             for fi, q in zip(physics.index.fingers, self.targets.posture, strict=True):
                 d.qpos[fi.qpos] = q
             i = physics.index.object_qpos
-            d.qpos[i : i + 3] = self.scene.object_offset
+            jitter = (
+                self.random.normal(0.0, self.cfg.reset_jitter, 3) if self.cfg.reset_jitter else 0
+            )
+            d.qpos[i : i + 3] = np.asarray(self.scene.object_offset) + jitter
             d.qpos[i + 3 : i + 7] = (1, 0, 0, 0)
         self._last_contacts = physics.tip_contacts()
         self.fingers.reset(depth=np.full(len(self.targets.push), -0.002))
         self.base.reset(physics)
         self.fingers.set_grasp_force(self.cfg.acquisition_force)
         n = int(round(self.cfg.acquisition_time * self.cfg.sensor_rate))
+        w = self.cfg.samples_per_step
         m.opt.gravity[:] = 0.0
         try:
-            for k in range(2 * n):
+            for k in range(2 * n - w):
                 m.opt.gravity[:] = self._gravity * min(1.0, max(0.0, (k - n) / n * 1.5))
                 self._substep(physics)
+            m.opt.gravity[:] = self._gravity
+            # the last control period of the acquisition (full gravity, at rest) is the first
+            # window the episode emits; episode time 0 is its last sample
+            self._t0 = 0.0
+            win = self._record_window(physics)
         finally:
             m.opt.gravity[:] = self._gravity
+        self._t0 = float(win["tactile_time"][-1])
+        win["tactile_time"] -= self._t0
         self._rel0 = self._object_in_hand(physics)
         self._lost = False
         self._slip = 0.0
-        self._window = self._empty_window()
+        self._window = win
 
     def run_control_period(self, physics: GraspPhysics) -> None:
         """Advance one control period at the sensor rate, recording the tactile window."""
-        w = self.cfg.samples_per_step
-        win = self._empty_window()
-        for k in range(w):
-            self._substep(physics)
-            contact, force, pos = self._last_contacts
-            win["tactile_force"][k] = force
-            win["tactile_position"][k] = pos
-            win["tactile_contact"][k] = contact
-            win["tactile_time"][k] = physics.data.time
-            if contact.sum() < 2:
-                win["_few_contacts"][k] = True
+        win = self._record_window(physics)
         if physics.data.warning[mujoco.mjtWarning.mjWARN_BADQACC].number:
             raise RuntimeError(
                 "MuJoCo reported an unstable simulation (bad qacc); lower scene.timestep"
             )
         self._slip = float(np.linalg.norm(self._object_in_hand(physics) - self._rel0)) * 1000
-        if self._slip > self.cfg.slip_limit or win["_few_contacts"].all():
+        few_contacts = (win["tactile_contact"].sum(-1) < 2).all()
+        if self._slip > self.cfg.slip_limit or few_contacts:
             self._lost = True
-        del win["_few_contacts"]
         self._window = win
+
+    def _record_window(self, physics: GraspPhysics) -> dict[str, np.ndarray]:
+        """Run one control period of sensor samples and record them."""
+        w = self.cfg.samples_per_step
+        win = self._empty_window()
+        for k in range(w):
+            self._substep(physics)
+            contact, force, pos = self._last_contacts
+            pad_x, pad_r = physics.fingertip_frames()
+            win["tactile_force"][k] = force
+            win["tactile_position"][k] = pos
+            win["tactile_location"][k] = np.einsum("fji,fj->fi", pad_r, pos - pad_x)
+            win["pad_position"][k] = pad_x
+            win["pad_rotation"][k] = pad_r
+            win["tactile_contact"][k] = contact
+            win["object_position"][k] = physics.object_position()
+            # the sensors are from the forward pass at the start of the sample's last mj_step
+            win["tactile_time"][k] = physics.data.time - physics.model.opt.timestep - self._t0
+        return win
 
     def _substep(self, physics: GraspPhysics) -> None:
         """Controller update on the latest sensor sample, then physics to the next sample."""
@@ -219,9 +255,12 @@ class GraspTask(base.Task):
         return {
             "tactile_force": np.zeros((w, f, 3)),
             "tactile_position": np.zeros((w, f, 3)),
+            "tactile_location": np.zeros((w, f, 3)),
+            "pad_position": np.zeros((w, f, 3)),
+            "pad_rotation": np.zeros((w, f, 3, 3)),
             "tactile_contact": np.zeros((w, f), dtype=bool),
             "tactile_time": np.zeros(w),
-            "_few_contacts": np.zeros(w, dtype=bool),
+            "object_position": np.zeros((w, 3)),
         }
 
 

@@ -1,0 +1,277 @@
+"""The Shadow Hand grasp task as a TorchRL environment.
+
+One step is one control period (default 10 Hz). The action is u = [centroid linear velocity (3),
+angular velocity (3), grasp force F* (1)] in SI units; the observation is the tactile window of the
+period (``W`` samples at the sensor rate, ``F`` grasping fingertips), the hand's joint positions,
+and ground truth under ``"privileged"`` for baselines and evaluation (keys: ``shared/DESIGN.md``):
+
+* ``("tactile", "force")`` [W, F, 3]: force ON the object by each fingertip, world, N
+* ``("tactile", "position")`` [W, F, 3]: contact point = fingertip FK + location on the pad, m
+* ``("tactile", "contact")`` [W, F] bool; ``("tactile", "time")`` [W]: s since grasp acquisition
+* ``("proprio", "qpos")`` [22]: hand joint positions, rad
+* ``("privileged", k)``: ``object_position`` [3] m, ``object_orientation`` [4] (w, x, y, z),
+  ``object_linear_velocity`` [3] m/s and ``object_angular_velocity`` [3] rad/s (world),
+  ``object_trajectory`` [W, 3] (object centre at each sample), ``contact_position`` [W, F, 3]
+  (the simulator's contact points), ``mass`` [1] kg, ``slip`` [1] (object displacement in the
+  hand since acquisition, mm), ``grasp_duration`` [1] (time held so far, frozen when lost, s).
+
+The episode starts from a held grasp (acquired at reset), is ``terminated`` when the object is lost
+(slipped beyond ``task.slip_limit`` in the hand, or fewer than two fingertips in contact for a whole
+period) and ``truncated`` at ``task.duration`` (25 s). The reward is 0: the env computes no energy;
+``torchrl_energy.transforms`` do, downstream.
+
+The nominal motion the trial is meant to follow is carried as ``env.motion`` (a
+``torchrl_energy.motion.NominalMotion``) for the policy that drives ``action[..., :6]``; the env
+itself executes whatever velocity it is sent.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from envs.shadow_hand.controller import ControllerConfig
+from envs.shadow_hand.scene import SceneConfig
+from envs.shadow_hand.sensors import TactileSensorConfig, TactileSensorModel
+from envs.shadow_hand.task import TaskConfig, make_environment
+from torchrl_energy.motion import NominalMotion
+
+__all__ = ["ShadowHandGraspEnv", "make_env"]
+
+# action bounds: |v| <= 0.5 m/s, |omega| <= 3 rad/s per axis; 0 <= F* <= controller max
+MAX_LINEAR_VELOCITY = 0.5
+MAX_ANGULAR_VELOCITY = 3.0
+
+
+def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate ``v`` by the unit quaternion ``q`` (w, x, y, z)."""
+    w, u = q[0], q[1:]
+    return v + 2 * np.cross(u, np.cross(u, v) + w * v)
+
+
+class ShadowHandGraspEnv(EnvBase):
+    """Shadow Hand fingertip grasp in MuJoCo (dm_control task) as a TorchRL env, batch size ().
+
+    Args:
+        mass, size, friction: the object (override ``scene``'s fields when given).
+        motion: the trial's nominal motion, a ``NominalMotion`` or one of its kinds.
+        sensor: fingertip sensor model (ideal by default).
+        seed: seeds the reset jitter and the sensor noise.
+        scene, task, controller: full configurations (defaults otherwise).
+        dtype: float dtype of the observations and the action.
+        device: where the tensors live (the simulation runs on the CPU).
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        mass: float | None = None,
+        motion: str | NominalMotion = "z_lift",
+        size: tuple[float, float, float] | None = None,
+        friction: float | None = None,
+        sensor: TactileSensorConfig | None = None,
+        seed: int | None = None,
+        scene: SceneConfig | None = None,
+        task: TaskConfig | None = None,
+        controller: ControllerConfig | None = None,
+        dtype: torch.dtype = torch.float32,
+        device: str | torch.device = "cpu",
+    ):
+        super().__init__(device=device, batch_size=torch.Size([]))
+        overrides = {
+            k: v
+            for k, v in {"mass": mass, "size": size, "friction": friction}.items()
+            if v is not None
+        }
+        self.scene = dataclasses.replace(scene or SceneConfig(), **overrides)
+        self.task_cfg = task or TaskConfig()
+        self.sensor_cfg = sensor or TactileSensorConfig()
+        self.motion = motion if isinstance(motion, NominalMotion) else NominalMotion(motion)
+        self.dtype = dtype
+        self._dm = make_environment(self.scene, self.task_cfg, controller)
+        self._task = self._dm.task
+        self._sensor = TactileSensorModel(self.sensor_cfg, self._task.targets.pad_local)
+        self._rng = np.random.default_rng(seed)
+        self.n_fingers = len(self._task.targets.push)
+        self.window = self.task_cfg.samples_per_step
+        self.control_period = 1.0 / self.task_cfg.control_rate
+        self._steps = 0
+        self._held_time = 0.0
+        self._make_specs(controller or ControllerConfig())
+        if seed is not None:
+            self.set_seed(seed)
+
+    # --- specs ---
+    def _make_specs(self, controller: ControllerConfig) -> None:
+        w, f, dt = self.window, self.n_fingers, self.dtype
+        nj = len(self._dm.physics.index.hand_qpos)
+
+        def real(*shape):
+            return Unbounded(shape=shape, dtype=dt)
+
+        lo = torch.tensor([-MAX_LINEAR_VELOCITY] * 3 + [-MAX_ANGULAR_VELOCITY] * 3 + [0.0])
+        hi = torch.tensor(
+            [MAX_LINEAR_VELOCITY] * 3 + [MAX_ANGULAR_VELOCITY] * 3 + [controller.max_grasp_force]
+        )
+        self.action_spec = Bounded(low=lo.to(dt), high=hi.to(dt), shape=(7,), dtype=dt)
+        self.observation_spec = Composite(
+            tactile=Composite(
+                force=real(w, f, 3),
+                position=real(w, f, 3),
+                contact=Binary(n=f, shape=(w, f), dtype=torch.bool),
+                time=real(w),
+            ),
+            proprio=Composite(qpos=real(nj)),
+            privileged=Composite(
+                object_position=real(3),
+                object_orientation=real(4),
+                object_linear_velocity=real(3),
+                object_angular_velocity=real(3),
+                object_trajectory=real(w, 3),
+                contact_position=real(w, f, 3),
+                mass=real(1),
+                slip=real(1),
+                grasp_duration=real(1),
+            ),
+        )
+        self.reward_spec = Unbounded(shape=(1,), dtype=dt)
+        self.done_spec = Composite(
+            done=Binary(n=1, shape=(1,), dtype=torch.bool),
+            terminated=Binary(n=1, shape=(1,), dtype=torch.bool),
+            truncated=Binary(n=1, shape=(1,), dtype=torch.bool),
+        )
+
+    # --- EnvBase API ---
+    def _set_seed(self, seed: int | None) -> None:
+        self._rng = np.random.default_rng(seed)
+        # the dm_control task draws the reset jitter from its own RandomState
+        self._task._random = np.random.RandomState(
+            None if seed is None else int(seed) % (2**32 - 1)
+        )
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        ts = self._dm.reset()
+        self._sensor.reset(self._rng)
+        self._steps = 0
+        self._held_time = 0.0
+        out = self._observation(ts.observation)
+        out.update(self._done(False, False))
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get("action")
+        a = action.detach().to("cpu", torch.float64).numpy().reshape(-1)
+        if a.shape != (7,) or not np.isfinite(a).all():
+            bad = np.flatnonzero(~np.isfinite(a)).tolist() if a.shape == (7,) else a.shape
+            raise ValueError(
+                f"action must be 7 finite numbers [v (3), omega (3), F* (1)], got {a.tolist()} "
+                f"(non-finite entries or shape: {bad}); check the policy writing 'action'"
+            )
+        spec = self.action_spec
+        a = np.clip(a, spec.space.low.double().numpy(), spec.space.high.double().numpy())
+        ts = self._dm.step(a)
+        self._steps += 1
+        obs = ts.observation
+        lost = bool(obs["lost"][0])
+        if not lost:
+            self._held_time = self._steps * self.control_period
+        truncated = not lost and self._steps * self.control_period >= (
+            self.task_cfg.duration - 1e-9
+        )
+        out = self._observation(obs)
+        out.set("reward", torch.zeros(1, dtype=self.dtype, device=self.device))
+        out.update(self._done(lost, truncated))
+        return out
+
+    # --- helpers ---
+    def _done(self, terminated: bool, truncated: bool) -> dict[str, torch.Tensor]:
+        def flag(b):
+            return torch.tensor([b], dtype=torch.bool, device=self.device)
+
+        return {
+            "done": flag(terminated or truncated),
+            "terminated": flag(terminated),
+            "truncated": flag(truncated),
+        }
+
+    def _observation(self, obs: dict[str, np.ndarray]) -> TensorDict:
+        force, position, contact = self._sensor.read(obs, self._rng)
+        q = obs["object_quaternion"]
+        vel = obs["object_velocity"]
+        angular_world = _quat_rotate(q, vel[3:])  # free-joint angular velocity is body-frame
+
+        def t(x):
+            return torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
+
+        return TensorDict(
+            {
+                "tactile": {
+                    "force": t(force),
+                    "position": t(position),
+                    "contact": torch.as_tensor(contact, device=self.device),
+                    "time": t(obs["tactile_time"]),
+                },
+                "proprio": {"qpos": t(obs["qpos"])},
+                "privileged": {
+                    "object_position": t(obs["object_position"]),
+                    "object_orientation": t(q),
+                    "object_linear_velocity": t(vel[:3]),
+                    "object_angular_velocity": t(angular_world),
+                    "object_trajectory": t(obs["object_position_window"]),
+                    "contact_position": t(obs["tactile_position"]),
+                    "mass": t([self.scene.mass]),
+                    "slip": t(obs["slip"]),
+                    "grasp_duration": t([self._held_time]),
+                },
+            },
+            batch_size=(),
+            device=self.device,
+        )
+
+    @property
+    def physics(self):
+        """The dm_control physics (for inspection and tests)."""
+        return self._dm.physics
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(mass={self.scene.mass}, motion={self.motion.kind}, "
+            f"window={self.window}, fingers={self.n_fingers}, "
+            f"sensor={'ideal' if self.sensor_cfg.ideal else self.sensor_cfg})"
+        )
+
+
+def make_env(
+    mass: float = 0.9,
+    motion: str | NominalMotion = "z_lift",
+    size: tuple[float, float, float] | None = None,
+    friction: float | None = None,
+    sensor: TactileSensorConfig | dict | None = None,
+    seed: int | None = None,
+    sensor_rate: float | None = None,
+    duration: float | None = None,
+    **kwargs,
+) -> ShadowHandGraspEnv:
+    """Factory for :class:`ShadowHandGraspEnv` (picklable through ``functools.partial`` for
+    ``ParallelEnv``). ``sensor`` may be a dict of :class:`TactileSensorConfig` fields;
+    ``sensor_rate`` (Hz) and ``duration`` (s) override the task's."""
+    if isinstance(sensor, dict):
+        sensor = TactileSensorConfig(**sensor)
+    task = kwargs.pop("task", None) or TaskConfig()
+    task_overrides = {
+        k: v for k, v in {"sensor_rate": sensor_rate, "duration": duration}.items() if v is not None
+    }
+    task = dataclasses.replace(task, **task_overrides)
+    if not math.isfinite(mass) or mass <= 0:
+        raise ValueError(f"mass must be a positive number of kg, got {mass!r}")
+    return ShadowHandGraspEnv(
+        mass=mass, motion=motion, size=size, friction=friction, sensor=sensor, seed=seed,
+        task=task, **kwargs,
+    )  # fmt: skip

@@ -1,0 +1,108 @@
+"""Fingertip tactile sensor model: what a real hand's fingertip sensors would report.
+
+A fingertip sensor measures, in its own (fingertip) frame, the 3-axis force it applies and where on
+the pad the contact is. The world-frame contact point is then the fingertip pose from forward
+kinematics of the joint positions (proprioception) composed with that contact location: never the
+object's pose. This module turns the simulator's exact values into such a reading:
+
+* force: per-episode bias (drawn once per fingertip and axis at reset) + white noise, then
+  quantised to the sensor's resolution, in the fingertip frame, then rotated to the world frame;
+* contact location: white noise, quantised, in the fingertip frame;
+* contact flag: the simulator saw a contact *and* the measured force exceeds a threshold. Without
+  contact the sensor still reads its bias and noise, and reports the pad centre as location.
+
+Everything is off by default (an ideal sensor, used by the tests); recipes that claim realism turn
+it on. Randomness comes from a ``numpy.random.Generator`` the env seeds.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+__all__ = ["TactileSensorConfig", "TactileSensorModel"]
+
+
+@dataclasses.dataclass(frozen=True)
+class TactileSensorConfig:
+    """Noise, bias and quantisation of the fingertip sensors (all >= 0; 0 turns a term off).
+
+    Args:
+        force_noise: white noise std of each force axis, N.
+        force_bias: std of a per-episode constant bias of each force axis, N.
+        force_resolution: quantisation step of each force axis, N.
+        location_noise: white noise std of the contact location on the pad, each axis, m.
+        location_resolution: quantisation step of the contact location, m.
+        contact_threshold: a contact is reported when the measured force exceeds this, N.
+    """
+
+    force_noise: float = 0.0
+    force_bias: float = 0.0
+    force_resolution: float = 0.0
+    location_noise: float = 0.0
+    location_resolution: float = 0.0
+    contact_threshold: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):
+            v = getattr(self, f.name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"sensor.{f.name} must be a finite number >= 0, got {v!r}")
+
+    @property
+    def ideal(self) -> bool:
+        return all(getattr(self, f.name) == 0 for f in dataclasses.fields(self))
+
+
+def _quantise(x: np.ndarray, step: float) -> np.ndarray:
+    return np.round(x / step) * step if step > 0 else x
+
+
+class TactileSensorModel:
+    """Applies a :class:`TactileSensorConfig` to the simulator's tactile window."""
+
+    def __init__(self, cfg: TactileSensorConfig, pad_centre: np.ndarray):
+        """``pad_centre`` [F, 3]: each pad's centre in its fingertip frame, m (the location
+        reported when a fingertip touches nothing)."""
+        self.cfg = cfg
+        self.pad_centre = np.asarray(pad_centre, dtype=float)
+        self.n_fingers = len(self.pad_centre)
+        self._bias = np.zeros((self.n_fingers, 3))
+
+    def reset(self, rng: np.random.Generator) -> None:
+        """Draw the per-episode force bias."""
+        self._bias = (
+            rng.normal(0.0, self.cfg.force_bias, (self.n_fingers, 3))
+            if self.cfg.force_bias > 0
+            else np.zeros((self.n_fingers, 3))
+        )
+
+    def read(
+        self,
+        window: dict[str, np.ndarray],
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(force [W, F, 3] world N, position [W, F, 3] world m, contact [W, F]) as measured.
+
+        ``window`` holds the task's exact ``tactile_force`` (world), ``tactile_location`` (fingertip
+        frame), ``tactile_contact``, ``pad_position`` and ``pad_rotation`` (world <- fingertip).
+        """
+        cfg = self.cfg
+        rot, pad = window["pad_rotation"], window["pad_position"]
+        found = window["tactile_contact"]
+        # force in the sensor frame
+        f_local = np.einsum("wfji,wfj->wfi", rot, window["tactile_force"])
+        loc = window["tactile_location"]
+        if not cfg.ideal:
+            if cfg.force_noise > 0:
+                f_local = f_local + rng.normal(0.0, cfg.force_noise, f_local.shape)
+            f_local = _quantise(f_local + self._bias, cfg.force_resolution)
+            if cfg.location_noise > 0:
+                loc = loc + rng.normal(0.0, cfg.location_noise, loc.shape)
+            loc = _quantise(loc, cfg.location_resolution)
+        contact = found & (np.linalg.norm(f_local, axis=-1) > cfg.contact_threshold)
+        loc = np.where(contact[..., None], loc, self.pad_centre)
+        force = np.einsum("wfij,wfj->wfi", rot, f_local)
+        position = pad + np.einsum("wfij,wfj->wfi", rot, loc)
+        return force, position, contact
