@@ -1,0 +1,207 @@
+"""Energy abstraction (torchrl_energy.energy): analytic cases with exact answers."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+from torchrl_energy.energy import (
+    EnergyConfig,
+    combine,
+    frame_orientation,
+    quaternion_to_rotation_vector,
+    rotation_matrix_to_vector,
+    summarize_window,
+)
+
+G = 9.81
+OFFSETS = torch.tensor(
+    [[-0.02, 0.0, 0.0], [0.02, 0.0125, 0.0], [0.02, -0.0125, 0.0]], dtype=torch.float64
+)
+
+
+def rigid_grasp(centre, accel, mass, squeeze=5.0):
+    """Fingertips fixed on a rigid object: contact points C(t) + r_f, forces on the object
+    summing to m (a + g_up) plus internal squeeze forces that cancel."""
+    f = OFFSETS.shape[0]
+    pos = centre[:, None, :] + OFFSETS.to(centre)
+    g_up = torch.tensor([0.0, 0.0, G], dtype=centre.dtype)
+    share = mass * (accel + g_up) / f
+    inward = -OFFSETS / OFFSETS.norm(dim=-1, keepdim=True)
+    internal = squeeze * inward - (squeeze * inward).mean(0)  # sums to zero
+    force = share[:, None, :] + internal.to(centre)
+    return force, pos
+
+
+def run_windows(times, centre_fn, accel_fn, mass, window, cfg):
+    """Split a trajectory into windows; return per-step (m~, valid)."""
+    masses, valids = [], []
+    prev = None
+    for k in range(0, len(times) - window + 1, window):
+        t = times[k : k + window]
+        force, pos = rigid_grasp(centre_fn(t), accel_fn(t), mass)
+        contact = torch.ones(window, OFFSETS.shape[0], dtype=torch.bool)
+        cur = summarize_window(force, pos, contact, t, cfg)
+        if prev is not None:
+            _, _, m, v = combine(
+                cur,
+                prev.last_force,
+                prev.last_position,
+                prev.last_contact,
+                prev.retained,
+                prev.steady,
+                torch.tensor(True),
+                cfg,
+            )
+            masses.append(m.item())
+            valids.append(v.item())
+        prev = cur
+    return torch.tensor(masses, dtype=torch.float64), torch.tensor(valids)
+
+
+def test_constant_velocity_lift_gives_the_exact_mass():
+    times = torch.arange(0, 1.0, 0.01, dtype=torch.float64)
+    v = 0.3
+
+    def centre(t):
+        return torch.stack([0 * t, 0 * t, v * t], -1)
+
+    def accel(t):
+        return torch.zeros(len(t), 3, dtype=torch.float64)
+
+    m, valid = run_windows(times, centre, accel, 0.7, 10, EnergyConfig())
+    assert valid.all()
+    torch.testing.assert_close(m, torch.full_like(m, 0.7), rtol=1e-9, atol=0)
+
+
+def test_constant_acceleration_gives_the_exact_mass():
+    times = torch.arange(0, 1.0, 0.01, dtype=torch.float64)
+    a = torch.tensor([1.0, 0.0, 2.0], dtype=torch.float64)
+
+    def centre(t):
+        return (
+            0.5 * a * t[:, None] ** 2
+            + torch.tensor([0.0, 0.0, 0.1], dtype=torch.float64) * t[:, None]
+        )
+
+    def accel(t):
+        return a.expand(len(t), 3)
+
+    m, valid = run_windows(times, centre, accel, 0.5, 10, EnergyConfig())
+    assert valid.all()
+    torch.testing.assert_close(m, torch.full_like(m, 0.5), rtol=1e-9, atol=0)
+
+
+def test_sinusoidal_lift_converges_to_the_exact_mass_at_second_order():
+    amp, omega, mass = 0.04, 2 * math.pi / 0.8, 0.9
+
+    def centre(t):
+        return torch.stack([0 * t, 0 * t, amp * (1 - torch.cos(omega * t))], -1)
+
+    def accel(t):
+        return torch.stack([0 * t, 0 * t, amp * omega**2 * torch.cos(omega * t)], -1)
+
+    errors = {}
+    for rate in (1000, 20000):
+        times = torch.arange(0, 1.6, 1.0 / rate, dtype=torch.float64)
+        window = rate // 10
+        cfg = EnergyConfig(velocity_samples=3)
+        m, valid = run_windows(times, centre, accel, mass, window, cfg)
+        assert valid.sum() >= 0.6 * len(valid)
+        errors[rate] = ((m[valid] - mass).abs() / mass).max().item()
+    assert errors[20000] < 1e-6
+    assert errors[1000] / errors[20000] > 100  # (20x the rate)^2 = 400 at second order
+
+
+def test_slipping_grasp_gives_a_biased_fluctuating_estimate():
+    """Fingers lift on a sinusoid, but friction caps the vertical force: the object lags."""
+    amp, omega, mass, cap = 0.04, 2 * math.pi / 0.8, 0.9, 0.8 * 0.9 * G
+    times = torch.arange(0, 2.4, 0.01, dtype=torch.float64)
+    window = 10
+    cfg = EnergyConfig()
+    masses, prev = [], None
+    for k in range(0, len(times) - window + 1, window):
+        t = times[k : k + window]
+        hand = torch.stack([0 * t, 0 * t, amp * (1 - torch.cos(omega * t))], -1)
+        need = mass * (G + amp * omega**2 * torch.cos(omega * t))
+        fz = torch.minimum(need, torch.full_like(need, cap))  # sliding friction at the cap
+        force = torch.zeros(window, 3, 3, dtype=torch.float64)
+        force[..., 2] = fz[:, None] / 3
+        pos = hand[:, None, :] + OFFSETS.double()
+        contact = torch.ones(window, 3, dtype=torch.bool)
+        cur = summarize_window(force, pos, contact, t, cfg)
+        if prev is not None:
+            _, _, m, v = combine(
+                cur,
+                prev.last_force,
+                prev.last_position,
+                prev.last_contact,
+                prev.retained,
+                prev.steady,
+                torch.tensor(True),
+                cfg,
+            )
+            if v.item():
+                masses.append(m.item())
+        prev = cur
+    m = torch.tensor(masses)
+    assert len(m) > 5
+    assert (m - mass).abs().median() > 0.1 * mass  # biased
+    assert m.std() > 0.1 * mass  # fluctuating
+
+
+def test_nan_sample_is_masked_flagged_and_never_reaches_the_state():
+    times = torch.arange(0, 0.1, 0.01, dtype=torch.float64)
+    centre = torch.stack([0 * times, 0 * times, 0.3 * times], -1)
+    force, pos = rigid_grasp(centre, torch.zeros(10, 3, dtype=torch.float64), 0.5)
+    force[3, 1, 2] = float("nan")
+    pos[5, 0, 0] = float("inf")
+    s = summarize_window(force, pos, torch.ones(10, 3, dtype=torch.bool), times, EnergyConfig())
+    assert s.fault.item() and not s.steady.item()
+    for value in (s.inner_work, s.retained, s.orientation, s.last_force):
+        assert torch.isfinite(value).all()
+
+
+def test_no_contact_and_still_object_are_invalid_not_nan():
+    cfg = EnergyConfig()
+    times = torch.arange(0, 0.1, 0.01, dtype=torch.float64)
+    still = torch.zeros(10, 3, dtype=torch.float64)
+    force, pos = rigid_grasp(still, torch.zeros(10, 3, dtype=torch.float64), 0.5)
+    for contact in (torch.ones(10, 3, dtype=torch.bool), torch.zeros(10, 3, dtype=torch.bool)):
+        s = summarize_window(force, pos, contact, times, cfg)
+        pa, pr, m, v = combine(
+            s,
+            s.last_force,
+            s.last_position,
+            s.last_contact,
+            s.retained,
+            s.steady,
+            torch.tensor(True),
+            cfg,
+        )
+        assert not v.item() and m.item() == 0.0
+        assert torch.isfinite(pa).all() and torch.isfinite(pr).all()
+
+
+def test_frame_orientation_follows_a_rotated_grasp():
+    angle = 0.3
+    c, s = math.cos(angle), math.sin(angle)
+    ry = torch.tensor([[c, 0, s], [0, 1, 0], [-s, 0, c]], dtype=torch.float64)
+    base = frame_orientation(OFFSETS.double())
+    turned = frame_orientation(OFFSETS.double() @ ry.T)
+    torch.testing.assert_close(base, torch.zeros(3, dtype=torch.float64), atol=1e-12, rtol=0)
+    torch.testing.assert_close(turned, torch.tensor([0, angle, 0], dtype=torch.float64))
+    torch.testing.assert_close(rotation_matrix_to_vector(ry), turned)
+    q = torch.tensor([math.cos(angle / 2), 0, math.sin(angle / 2), 0], dtype=torch.float64)
+    torch.testing.assert_close(quaternion_to_rotation_vector(q), turned)
+
+
+def test_config_rejects_bad_values_by_name():
+    with pytest.raises(ValueError, match="energy.velocity_order"):
+        EnergyConfig(velocity_order=3)
+    with pytest.raises(ValueError, match="energy.velocity_samples"):
+        EnergyConfig(velocity_samples=2)
+    with pytest.raises(ValueError, match="energy.gate"):
+        EnergyConfig(gate=-1)

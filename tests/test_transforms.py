@@ -1,0 +1,176 @@
+"""Energy transforms in TorchRL pipelines: online == offline, batched, parallel, partial resets."""
+
+from __future__ import annotations
+
+import functools
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs.utils import check_env_specs
+
+from envs.shadow_hand.env import make_env
+from torchrl_energy.motion import MotionPolicy, NominalMotion
+from torchrl_energy.parallel import SleepingParallelEnv
+from torchrl_energy.transforms import (
+    ENERGY_KEYS,
+    EnergyAbstraction,
+    EnergyObserved,
+    MassFluctuationCost,
+)
+
+OUT = [("energy", k) for k in ENERGY_KEYS]
+
+
+def energy_env(mass=0.9, motion="z_lift", duration=1.5, seed=0, observed=False):
+    t = EnergyObserved() if observed else EnergyAbstraction()
+    return TransformedEnv(
+        make_env(mass=mass, motion=motion, duration=duration, seed=seed),
+        Compose(t, MassFluctuationCost(effort_weight=0.1)),
+    )
+
+
+def policy(force=8.0, kind="z_lift"):
+    return MotionPolicy(NominalMotion(kind), 0.1, grasp_force=force)
+
+
+def strip(td):
+    return td.exclude("energy", ("next", "energy"), ("next", "reward"))
+
+
+def assert_same_energy(online, offline):
+    for key in OUT:
+        for where in ((), ("next",)):
+            a, b = online[where + key], offline[where + key]
+            if a.dtype == torch.bool:
+                assert torch.equal(a, b), where + key
+            else:
+                torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6, msg=str(where + key))
+    torch.testing.assert_close(online["next", "reward"], offline["next", "reward"])
+
+
+def offline(td):
+    return MassFluctuationCost(effort_weight=0.1)(EnergyAbstraction()(strip(td).clone()))
+
+
+def test_specs_with_the_energy_transforms():
+    check_env_specs(energy_env())
+    check_env_specs(energy_env(observed=True))
+
+
+def test_tactile_mass_estimate_in_simulation_when_nothing_slips():
+    env = energy_env(mass=0.5, motion="xz_circle", duration=6.0)
+    r = env.rollout(60, policy(6.0, "xz_circle"))
+    valid = r["next", "energy", "valid"].squeeze(-1)
+    assert valid.sum() > 30
+    m = r["next", "energy", "mass"].squeeze(-1)[valid]
+    assert m.median().item() == pytest.approx(0.5, rel=0.05)
+    assert r["next", "energy", "mass_reference"][-1].item() == pytest.approx(0.5, rel=0.05)
+    for key in OUT:
+        assert torch.isfinite(r["next", key].float()).all()
+
+
+def test_online_equals_offline_on_a_multi_episode_collector_batch_and_replay_buffer():
+    env = energy_env(duration=1.5)
+    collector = Collector(
+        env, policy(), frames_per_batch=15, total_frames=-1, trajs_per_batch=1, traj_format="cat"
+    )
+    batches = []
+    try:
+        for i, b in enumerate(collector):
+            batches.append(b)
+            if i == 1:
+                break
+    finally:
+        collector.shutdown()
+    online = torch.cat(batches, 0)  # two episodes back to back
+    assert online.shape[0] == 30 and online["next", "done"].sum() == 2
+    assert_same_energy(online, offline(online))
+
+    rb = TensorDictReplayBuffer(storage=LazyTensorStorage(100))
+    rb.extend(strip(online))
+    stored = rb[:]  # the storage content, in insertion order
+    assert_same_energy(online, offline(stored))
+
+
+def test_online_equals_offline_on_a_batch_with_time_in_dim_0():
+    env = energy_env(duration=1.0)
+    r = env.rollout(10, policy())
+    both = torch.stack([r, r], 1)  # [T, B]
+    out = EnergyAbstraction(time_dim=0)(strip(both).clone())
+    torch.testing.assert_close(out["next", "energy", "state"][:, 1], r["next", "energy", "state"])
+
+
+def test_parallel_env_with_partial_reset_matches_single_env_trajectories():
+    def make(seed):
+        return functools.partial(make_env, mass=0.5, duration=3.0, seed=seed)
+
+    penv = TransformedEnv(SleepingParallelEnv(2, [make(1), make(2)]), EnergyAbstraction())
+    try:
+        first = penv.rollout(4, policy(6.0))
+        td = first[:, -1]["next"].clone()
+        td.set("_reset", torch.tensor([[True], [False]]))
+        td = penv.reset(td)
+        # env 0 restarted: no previous window; env 1 kept its carry
+        assert not td["energy", "valid"][0].item()
+        assert td["energy", "carry", "has"].all()
+        torch.testing.assert_close(
+            td["energy", "state"][1], first[1, -1]["next", "energy", "state"]
+        )
+        second = penv.rollout(3, policy(6.0), auto_reset=False, tensordict=td)
+    finally:
+        penv.close()
+    # env 1 ran 7 steps without a reset: the same energies as offline on its whole trajectory
+    traj = torch.cat([first[1], second[1]], 0)
+    out = EnergyAbstraction()(strip(traj).clone())
+    torch.testing.assert_close(out["next", "energy", "state"], traj["next", "energy", "state"])
+    # env 0's second part is a fresh episode
+    out0 = EnergyAbstraction()(strip(second[0]).clone())
+    fresh = second[0]["next", "energy", "state"]
+    torch.testing.assert_close(out0["next", "energy", "state"], fresh)
+
+
+def test_energy_observed_recovers_the_mass_from_the_object_motion():
+    env = energy_env(mass=0.9, duration=4.0, observed=True)
+    r = env.rollout(40, policy(8.0))
+    valid = r["next", "energy", "valid"].squeeze(-1)
+    assert valid.sum() > 20
+    m = r["next", "energy", "mass"].squeeze(-1)[valid]
+    assert m.median().item() == pytest.approx(0.9, rel=0.03)
+
+
+def test_expected_cost_is_exact_for_a_gaussian_state():
+    torch.manual_seed(0)
+    cost = MassFluctuationCost(energy_scale=0.01, effort_weight=0.2)
+    mean = torch.randn(10, dtype=torch.float64) * 0.01
+    a = torch.randn(10, 10, dtype=torch.float64) * 0.003
+    cov = a @ a.T
+    m_ref = torch.tensor([0.9], dtype=torch.float64)
+    force = torch.tensor([5.0], dtype=torch.float64)
+    exact = cost.expected_cost(mean, cov, m_ref, force)
+    samples = torch.distributions.MultivariateNormal(mean, cov).sample((400000,))
+    mc = cost.cost(samples, m_ref.expand(400000, 1), force.expand(400000, 1)).mean()
+    assert exact.item() == pytest.approx(mc.item(), rel=0.01)
+    # zero covariance: the deterministic cost
+    det = cost.cost(mean, m_ref, force)
+    zero = torch.zeros(10, 10, dtype=torch.float64)
+    torch.testing.assert_close(cost.expected_cost(mean, zero, m_ref, force), det)
+
+
+def test_reward_is_minus_the_residual_cost_against_the_previous_reference():
+    cost = MassFluctuationCost(energy_scale=0.5, effort_weight=0.0)
+    state = torch.tensor([[0.1, 0.2, 0.3, 0.05, 0.01, 0.0, 0.0, 0.0, 0.0, 0.0]])
+    td = TensorDict(
+        {
+            "energy": {"mass_reference": torch.tensor([[2.0]])},
+            "action": torch.zeros(1, 7),
+            "next": {"energy": {"state": state}},
+        },
+        batch_size=[1],
+    )
+    out = cost(td)
+    e = 0.6 - 2.0 * 0.06
+    assert out["next", "reward"].item() == pytest.approx(-((e / 0.5) ** 2))

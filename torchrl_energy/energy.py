@@ -1,0 +1,281 @@
+"""The energy abstraction (paper eqs. 1-6) as pure tensor functions; no TorchRL here.
+
+The object is a virtual energy container. Per control step (one window of ``W`` tactile samples of
+``F`` fingertips) we compute
+
+* applied work P^A in R^3 (eqs. 1, 3): the work the fingertips did on the object during the step,
+  integrated at the sensor rate, per axis: sum over sample pairs and fingers of
+  1/2 (F_{k-1} + F_k) o (p_k - p_{k-1}) (trapezoid rule on the force; the first pair joins the
+  previous window's last sample). A finger contributes to a pair only when in contact at both ends.
+* "massless" retained energy E~^R = [g^T C, 1/2 C_dot o C_dot] in R^4 (eq. 2, g pointing up, so
+  g^T C = g z is the potential energy per kg) of the grasp centroid C (mean contact point of the
+  fingers in contact), with C and C_dot at the window's last sample from a least-squares polynomial
+  fit over the last ``velocity_samples`` samples (degree ``velocity_order``). The fit is the only
+  smoothing: it is exact for motions polynomial to that degree, and with 3 samples and degree 2 it
+  is the 3-point backward difference. The same C feeds both terms, so no filter biases the ratio.
+* P~^R_t = E~^R_t - E~^R_{t-1} (eq. 4) and the mass estimate m~ = 1^T P^A / 1^T P~^R (eq. 5),
+  *valid* only where the step is well conditioned (``validity``): |1^T P~^R| > ``gate`` J/kg, the
+  same fingers in contact (at least ``min_contacts``) over both windows, every sample finite.
+* Theta (eq. 6): orientation of the grasp-centroid frame (rotation vector, world frame): x from the
+  opposing fingertip (``opposing``, the thumb) to the mean of the others, y along the others' row
+  (last to first; or world z cross x when there are only two), z = x cross y.
+* the energy state x = [P^A, P~^R, Theta] in R^10.
+
+Non-finite samples (a sensor fault) are replaced by zero and counted as no contact; the step is
+flagged (``fault``) and invalid, and nothing downstream sees a NaN.
+
+Shapes: ``force``/``position`` ``[*B, W, F, 3]``, ``contact`` ``[*B, W, F]``, ``time`` ``[*B, W]``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import torch
+
+__all__ = [
+    "EnergyConfig",
+    "WindowSummary",
+    "applied_work",
+    "combine",
+    "energy_state",
+    "fit_centroid",
+    "frame_orientation",
+    "mass_estimate",
+    "quaternion_to_rotation_vector",
+    "rotation_matrix_to_vector",
+    "sanitize",
+    "summarize_window",
+]
+
+GRAVITY = 9.81
+
+
+@dataclasses.dataclass(frozen=True)
+class EnergyConfig:
+    """Parameters of the abstraction (every filter and threshold is one of these).
+
+    Args:
+        gravity: |g|, m/s^2 (g points up in g^T C).
+        velocity_order: degree of the polynomial fitted to C over the window's end (1 or 2).
+        velocity_samples: samples in that fit (>= velocity_order + 1, <= W); None = the window W.
+        gate: least |1^T P~^R| (J/kg) for a valid mass estimate; 0.02 J/kg ~ 2 mm of lift.
+        min_contacts: least fingers in contact for a valid step.
+        opposing: index of the opposing fingertip (the thumb) for the frame orientation.
+    """
+
+    gravity: float = GRAVITY
+    velocity_order: int = 2
+    velocity_samples: int | None = None
+    gate: float = 0.02
+    min_contacts: int = 2
+    opposing: int = 0
+
+    def __post_init__(self) -> None:
+        if self.velocity_order not in (1, 2):
+            raise ValueError(f"energy.velocity_order must be 1 or 2, got {self.velocity_order}")
+        vs = self.velocity_samples
+        if vs is not None and vs < self.velocity_order + 1:
+            raise ValueError(
+                f"energy.velocity_samples must be >= velocity_order + 1 = "
+                f"{self.velocity_order + 1}, got {vs}"
+            )
+        if not self.gate >= 0:
+            raise ValueError(f"energy.gate must be >= 0 J/kg, got {self.gate}")
+        if self.min_contacts < 1:
+            raise ValueError(f"energy.min_contacts must be >= 1, got {self.min_contacts}")
+
+
+def sanitize(
+    force: torch.Tensor, position: torch.Tensor, contact: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Zero non-finite samples and mark them as no contact.
+
+    Returns (force, position, contact, fault) with ``fault`` ``[*B]`` True where any sample of
+    the window was non-finite.
+    """
+    finite = torch.isfinite(force).all(-1) & torch.isfinite(position).all(-1)  # [*B, W, F]
+    fault = ~finite.flatten(-2).all(-1)
+    keep = finite.unsqueeze(-1)
+    force = torch.where(keep, force, torch.zeros_like(force))
+    position = torch.where(keep, position, torch.zeros_like(position))
+    return force, position, contact.bool() & finite, fault
+
+
+def applied_work(
+    force: torch.Tensor,
+    position: torch.Tensor,
+    contact: torch.Tensor,
+) -> torch.Tensor:
+    """Work per axis over consecutive sample pairs, trapezoid on F: ``[*B, 3]``.
+
+    ``force``/``position`` ``[*B, K, F, 3]``, ``contact`` ``[*B, K, F]``; sums the K - 1 pairs.
+    """
+    both = (contact[..., 1:, :] & contact[..., :-1, :]).unsqueeze(-1)
+    f_mid = 0.5 * (force[..., 1:, :, :] + force[..., :-1, :, :])
+    dp = position[..., 1:, :, :] - position[..., :-1, :, :]
+    return torch.where(both, f_mid * dp, torch.zeros_like(dp)).sum((-3, -2))
+
+
+def centroid(position: torch.Tensor, contact: torch.Tensor) -> torch.Tensor:
+    """Mean contact point of the fingers in contact, per sample: ``[*B, W, 3]`` (0 if none)."""
+    w = contact.to(position.dtype).unsqueeze(-1)
+    n = w.sum(-2).clamp_min(1.0)
+    return (position * w).sum(-2) / n
+
+
+def fit_centroid(
+    time: torch.Tensor, c: torch.Tensor, order: int = 2, samples: int | None = None
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Least-squares polynomial fit of C over the last ``samples`` samples; value and rate at the
+    last sample: ``([*B, 3], [*B, 3])``."""
+    n = time.shape[-1] if samples is None else min(samples, time.shape[-1])
+    if n < order + 1:
+        raise ValueError(f"a degree-{order} fit needs >= {order + 1} samples, the window has {n}")
+    t = time[..., -n:]
+    scale = (t[..., -1:] - t[..., :1]).clamp_min(1e-9)
+    s = (t - t[..., -1:]) / scale  # in [-1, 0], 0 at the last sample
+    v = torch.stack([s**i for i in range(order + 1)], -1)  # [*B, n, order + 1]
+    coef = torch.linalg.lstsq(v, c[..., -n:, :]).solution  # [*B, order + 1, 3]
+    return coef[..., 0, :], coef[..., 1, :] / scale
+
+
+def rotation_matrix_to_vector(r: torch.Tensor) -> torch.Tensor:
+    """Rotation vector (axis * angle) of rotation matrices ``[*, 3, 3]`` (angle < pi)."""
+    skew = torch.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
+    )
+    sin2 = skew.norm(dim=-1, keepdim=True)  # 2 sin(angle)
+    cos = ((r.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True) - 1) / 2).clamp(-1.0, 1.0)
+    angle = torch.atan2(sin2 / 2, cos)
+    factor = torch.where(sin2 > 1e-8, angle / sin2.clamp_min(1e-12), torch.full_like(angle, 0.5))
+    return skew * factor
+
+
+def quaternion_to_rotation_vector(q: torch.Tensor) -> torch.Tensor:
+    """Rotation vector of unit quaternions (w, x, y, z) ``[*, 4]``."""
+    q = q * torch.where(q[..., :1] < 0, -1.0, 1.0)
+    v = q[..., 1:]
+    s = v.norm(dim=-1, keepdim=True)
+    angle = 2 * torch.atan2(s, q[..., :1])
+    return torch.where(s > 1e-12, v * angle / s.clamp_min(1e-12), 2 * v)
+
+
+def frame_orientation(position: torch.Tensor, opposing: int = 0) -> torch.Tensor:
+    """Rotation vector of the grasp-centroid frame from one sample of contact points ``[*B, F, 3]``.
+
+    x: opposing fingertip -> mean of the others; y: along the others' row (last to first: the
+    Shadow Hand's middle -> first finger, so a level pinch is the identity), or world z cross x
+    for two fingertips; z = x cross y.
+    """
+    f = position.shape[-2]
+    others = [i for i in range(f) if i != opposing]
+    x = position[..., others, :].mean(-2) - position[..., opposing, :]
+    x = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    if len(others) >= 2:
+        row = position[..., others[0], :] - position[..., others[-1], :]
+    else:
+        up = torch.zeros_like(x)
+        up[..., 2] = 1.0
+        row = torch.linalg.cross(up, x)
+    y = row - (row * x).sum(-1, keepdim=True) * x
+    y = y / y.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    z = torch.linalg.cross(x, y)
+    return rotation_matrix_to_vector(torch.stack([x, y, z], -1))
+
+
+@dataclasses.dataclass
+class WindowSummary:
+    """What one window contributes, independently of the others (all ``[*B, ...]``)."""
+
+    inner_work: torch.Tensor  # [3] work over the window's own sample pairs
+    first_force: torch.Tensor  # [F, 3]
+    first_position: torch.Tensor  # [F, 3]
+    first_contact: torch.Tensor  # [F]
+    last_force: torch.Tensor  # [F, 3]
+    last_position: torch.Tensor  # [F, 3]
+    last_contact: torch.Tensor  # [F]
+    retained: torch.Tensor  # [4] E~^R at the last sample
+    steady: torch.Tensor  # [] the same >= min_contacts fingers touch throughout the window
+    fault: torch.Tensor  # [] a non-finite sample was masked
+    orientation: torch.Tensor  # [3] Theta
+
+
+def summarize_window(
+    force: torch.Tensor,
+    position: torch.Tensor,
+    contact: torch.Tensor,
+    time: torch.Tensor,
+    cfg: EnergyConfig,
+    orientation: torch.Tensor | None = None,
+) -> WindowSummary:
+    """Per-window quantities; ``orientation`` overrides Theta (e.g. from an observed object)."""
+    force, position, contact, fault = sanitize(force, position, contact)
+    c = centroid(position, contact)
+    c_end, c_dot = fit_centroid(time, c, cfg.velocity_order, cfg.velocity_samples)
+    retained = torch.cat([cfg.gravity * c_end[..., 2:3], 0.5 * c_dot * c_dot], -1)
+    same = (contact == contact[..., :1, :]).all(-1).all(-1)
+    steady = same & (contact[..., 0, :].sum(-1) >= cfg.min_contacts) & ~fault
+    if orientation is None:
+        orientation = frame_orientation(position[..., -1, :, :], cfg.opposing)
+    return WindowSummary(
+        inner_work=applied_work(force, position, contact),
+        first_force=force[..., 0, :, :],
+        first_position=position[..., 0, :, :],
+        first_contact=contact[..., 0, :],
+        last_force=force[..., -1, :, :],
+        last_position=position[..., -1, :, :],
+        last_contact=contact[..., -1, :],
+        retained=retained,
+        steady=steady,
+        fault=fault,
+        orientation=orientation,
+    )
+
+
+def combine(
+    cur: WindowSummary,
+    prev_force: torch.Tensor,
+    prev_position: torch.Tensor,
+    prev_contact: torch.Tensor,
+    prev_retained: torch.Tensor,
+    prev_steady: torch.Tensor,
+    has_prev: torch.Tensor,
+    cfg: EnergyConfig,
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Powers of a step from its window and the previous window's carried values.
+
+    Returns (P^A [*B, 3], P~^R [*B, 4], m~ [*B, 1], valid [*B, 1]); all zero where ``has_prev``
+    is False (the first window of an episode) and m~ = 0 where not valid.
+    """
+    boundary = applied_work(
+        torch.stack([prev_force, cur.first_force], -3),
+        torch.stack([prev_position, cur.first_position], -3),
+        torch.stack([prev_contact, cur.first_contact], -2),
+    )
+    hp = has_prev.unsqueeze(-1)
+    pa = torch.where(hp, cur.inner_work + boundary, torch.zeros_like(boundary))
+    pr = torch.where(hp, cur.retained - prev_retained, torch.zeros_like(cur.retained))
+    mass, valid = mass_estimate(pa, pr, cfg.gate)
+    same_set = (prev_contact == cur.first_contact).all(-1)
+    ok = has_prev & cur.steady & prev_steady & same_set
+    valid = valid & ok.unsqueeze(-1)
+    return pa, pr, torch.where(valid, mass, torch.zeros_like(mass)), valid
+
+
+def mass_estimate(
+    applied_power: torch.Tensor, retained_power: torch.Tensor, gate: float
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """m~ = 1^T P^A / 1^T P~^R and its validity |1^T P~^R| > gate: ``([*B, 1], [*B, 1])``."""
+    num = applied_power.sum(-1, keepdim=True)
+    den = retained_power.sum(-1, keepdim=True)
+    valid = den.abs() > gate
+    safe = torch.where(valid, den, torch.ones_like(den))
+    return torch.where(valid, num / safe, torch.zeros_like(num)), valid
+
+
+def energy_state(
+    applied_power: torch.Tensor, retained_power: torch.Tensor, orientation: torch.Tensor
+) -> torch.Tensor:
+    """x = [P^A (3), P~^R (4), Theta (3)]: ``[*B, 10]``."""
+    return torch.cat([applied_power, retained_power, orientation], -1)
