@@ -50,6 +50,22 @@ class TactileSensorConfig:
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"sensor.{f.name} must be a finite number >= 0, got {v!r}")
 
+    @classmethod
+    def realistic(cls) -> TactileSensorConfig:
+        """Noise of a fingertip tactile sensor on a real hand (the recipes that claim realism):
+        0.05 N force noise, 0.02 N per-episode bias (what is left after taring the sensors before
+        the grasp) and 0.01 N resolution per axis, 0.5 mm contact location noise and 0.1 mm
+        resolution, contact above 0.1 N. Orders of magnitude of capacitive / optical fingertip
+        sensors; set them from your sensor's datasheet."""
+        return cls(
+            force_noise=0.05,
+            force_bias=0.02,
+            force_resolution=0.01,
+            location_noise=0.0005,
+            location_resolution=0.0001,
+            contact_threshold=0.1,
+        )
+
     @property
     def ideal(self) -> bool:
         return all(getattr(self, f.name) == 0 for f in dataclasses.fields(self))

@@ -1,0 +1,109 @@
+"""Non-learning grasp-force baselines, as TensorDict policies that write ``action[..., 6]`` (F*).
+
+Compose them after a :class:`~torchrl_energy.motion.MotionPolicy` (which writes the velocity part)
+in a ``TensorDictSequential``:
+
+* :class:`FixedForce`: a constant F* (the paper's Fig. 3 analysis).
+* :class:`FeedbackCtrl`: the paper's Feedback-Ctrl, F* = F0 + K * d with d the relative deviation
+  of the tactile mass estimate from the episode's running reference, |m~ - m_ref| / m_ref. The
+  deviation is guarded: 0 where the step is not valid or no reference exists yet, and capped at
+  ``max_deviation``; F* is clipped to the force bounds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+
+__all__ = ["FeedbackCtrl", "FixedForce"]
+
+
+def _check_force(name: str, value: float) -> None:
+    if not (math.isfinite(value) and value >= 0):
+        raise ValueError(f"{name} must be a finite force >= 0 N, got {value!r}")
+
+
+def _set_force(td: TensorDictBase, key: NestedKey, index: int, force: torch.Tensor) -> None:
+    action = td.get(key).clone()
+    action[..., index] = force.to(action.dtype)
+    td.set(key, action)
+
+
+class FixedForce(TensorDictModuleBase):
+    """Writes a constant F* into ``action[..., force_index]``."""
+
+    def __init__(self, force: float, action_key: NestedKey = "action", force_index: int = 6):
+        super().__init__()
+        _check_force("FixedForce.force", force)
+        self.force, self.action_key, self.force_index = force, action_key, force_index
+        self.in_keys = [action_key]
+        self.out_keys = [action_key]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        action = tensordict.get(self.action_key)
+        _set_force(
+            tensordict,
+            self.action_key,
+            self.force_index,
+            torch.full(action.shape[:-1], self.force),
+        )
+        return tensordict
+
+
+class FeedbackCtrl(TensorDictModuleBase):
+    """F* = clip(F0 + gain * d, min_force, max_force), d = guarded |m~ - m_ref| / m_ref.
+
+    Args:
+        base_force: F0, N.
+        gain: K, N per unit relative deviation.
+        max_deviation: cap on d (a single wild estimate cannot command the maximum force).
+        min_force, max_force: bounds of F*, N.
+    """
+
+    def __init__(
+        self,
+        base_force: float,
+        gain: float,
+        max_deviation: float = 1.0,
+        min_force: float = 0.0,
+        max_force: float = 15.0,
+        mass_key: NestedKey = ("energy", "mass"),
+        reference_key: NestedKey = ("energy", "mass_reference"),
+        valid_key: NestedKey = ("energy", "valid"),
+        action_key: NestedKey = "action",
+        force_index: int = 6,
+    ):
+        super().__init__()
+        for name, v in (
+            ("FeedbackCtrl.base_force", base_force),
+            ("FeedbackCtrl.gain", gain),
+            ("FeedbackCtrl.max_deviation", max_deviation),
+            ("FeedbackCtrl.min_force", min_force),
+        ):
+            _check_force(name, v)
+        if not max_force >= min_force:
+            raise ValueError(f"FeedbackCtrl.max_force ({max_force}) must be >= min_force")
+        self.base_force, self.gain, self.max_deviation = base_force, gain, max_deviation
+        self.min_force, self.max_force = min_force, max_force
+        self.mass_key, self.reference_key, self.valid_key = mass_key, reference_key, valid_key
+        self.action_key, self.force_index = action_key, force_index
+        self.in_keys = [mass_key, reference_key, valid_key, action_key]
+        self.out_keys = [action_key]
+
+    def deviation(self, tensordict: TensorDictBase) -> torch.Tensor:
+        m = tensordict.get(self.mass_key).squeeze(-1)
+        ref = tensordict.get(self.reference_key).squeeze(-1)
+        valid = tensordict.get(self.valid_key).squeeze(-1) & (ref > 0)
+        d = (m - ref).abs() / torch.where(valid, ref, torch.ones_like(ref))
+        return torch.where(valid, d, torch.zeros_like(d)).clamp(max=self.max_deviation)
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        force = (self.base_force + self.gain * self.deviation(tensordict)).clamp(
+            self.min_force, self.max_force
+        )
+        _set_force(tensordict, self.action_key, self.force_index, force)
+        return tensordict
