@@ -1,0 +1,402 @@
+"""Fourier-featured linear Gaussian world model (Bayesian linear regression on random Fourier
+features, a sparse-spectrum GP) for x_{t+1} = x_t + f(x_t, u_t) + eps.
+
+Model. Inputs z = [x, u] (d = state + action dims) and targets y = x_{t+1} - x_t (D outputs) are
+standardised with scalers set at the last ``fit``. M features (M/2 frequencies, cos/sin pairs)
+are shared by all outputs,
+
+    phi(z) = sqrt(2 / M) [cos(Omega z / l), sin(Omega z / l)],   Omega ~ N(0, I) drawn once (seed),
+
+so phi(z)^T phi(z') approximates exp(-|z - z'|^2_l / 2) (squared-exponential, lengthscales l per
+input). Output a has weights w_a ~ N(0, s_a^2 I) and noise N(0, sigma_a^2). With
+A_a = Phi^T Phi + lambda_a I (lambda_a = sigma_a^2 / s_a^2) the posterior is
+w_a ~ N(A_a^-1 Phi^T y_a, sigma_a^2 A_a^-1); this equals an exact GP with kernel
+s_a^2 phi(z)^T phi(z') (tested to 1e-6).
+
+Learning. ``fit(td)`` rebuilds everything from data (scalers, optionally hyperparameters by
+maximising the exact log marginal likelihood with Adam, then the Cholesky factors L_a of A_a);
+``update(td)`` folds in new samples with exact rank-one Cholesky updates, O(D M^2) per sample
+whatever the data size (equal to a batch fit with the same scalers and hyperparameters, 1e-8 in
+float64). Schedule used by the learning loop: ``fit`` with hyperparameter optimisation after each
+trial, on all data so far.
+
+Prediction. Deterministic inputs: mean, epistemic variance sigma_a^2 phi^T A_a^-1 phi and aleatoric
+variance sigma_a^2 (the variance uses one eigendecomposition of Phi^T Phi shared by all outputs,
+exact because the outputs share features, rebuilt lazily after updates). Gaussian inputs: exact
+moment matching of the features (mean, full output covariance, input-output covariance), chained
+over a horizon in the delta formulation. Posterior weight samples for particle rollouts. All
+batched over leading dims and differentiable; float32 or float64 (``dtype``).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torch.linalg import solve_triangular
+
+__all__ = ["FourierGaussianModel"]
+
+
+class FourierGaussianModel(TensorDictModuleBase):
+    """TensorDict module: (state, action) -> next-state mean and variance.
+
+    Args:
+        state_dim, action_dim: D and the action size (d = D + action_dim).
+        num_features: M (even).
+        seed: draws the frequencies.
+        dtype: computation dtype (float64 recommended for the incremental updates).
+        state_key, action_key: inputs; ``next_state_key``: training target and output mean;
+        ``var_key`` / ``epistemic_key`` / ``aleatoric_key``: output variances (diagonal).
+        lengthscale, signal_std, noise_std: initial hyperparameters (standardised units).
+    """
+
+    def __init__(
+        self,
+        state_dim: int = 10,
+        action_dim: int = 7,
+        num_features: int = 256,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float64,
+        state_key: NestedKey = ("energy", "state"),
+        action_key: NestedKey = "action",
+        next_state_key: NestedKey = ("next", "energy", "state"),
+        var_key: NestedKey = ("next", "energy", "state_var"),
+        epistemic_key: NestedKey = ("next", "energy", "state_var_epistemic"),
+        aleatoric_key: NestedKey = ("next", "energy", "state_var_aleatoric"),
+        lengthscale: float = 1.0,
+        signal_std: float = 1.0,
+        noise_std: float = 0.1,
+    ):
+        super().__init__()
+        if num_features < 2 or num_features % 2:
+            raise ValueError(f"model.num_features must be an even number >= 2, got {num_features}")
+        self.state_dim, self.action_dim = state_dim, action_dim
+        self.in_dim = state_dim + action_dim
+        self.num_features = num_features
+        self.dtype = dtype
+        self.state_key, self.action_key, self.next_state_key = state_key, action_key, next_state_key
+        self.var_key, self.epistemic_key, self.aleatoric_key = var_key, epistemic_key, aleatoric_key
+        self.in_keys = [state_key, action_key]
+        self.out_keys = [next_state_key, var_key, epistemic_key, aleatoric_key]
+        g = torch.Generator().manual_seed(seed)
+        k, d, out = num_features // 2, self.in_dim, state_dim
+        kw = {"dtype": dtype}
+        self.register_buffer("omega", torch.randn(k, d, generator=g, dtype=torch.float64).to(dtype))
+        self.register_buffer("log_lengthscale", torch.full((d,), math.log(lengthscale), **kw))
+        self.register_buffer("log_signal", torch.full((out,), math.log(signal_std), **kw))
+        self.register_buffer("log_noise", torch.full((out,), math.log(noise_std), **kw))
+        self.register_buffer("in_mean", torch.zeros(d, **kw))
+        self.register_buffer("in_std", torch.ones(d, **kw))
+        self.register_buffer("out_mean", torch.zeros(out, **kw))
+        self.register_buffer("out_std", torch.ones(out, **kw))
+        self.register_buffer("chol", self._prior_chol())  # [D, M, M]
+        self.register_buffer("b", torch.zeros(num_features, out, **kw))  # Phi^T Y
+        self.register_buffer("yy", torch.zeros(out, **kw))  # sum y^2
+        self.register_buffer("count", torch.zeros((), dtype=torch.long))
+        self._cache: dict[str, torch.Tensor] | None = None
+
+    # --- hyperparameters ---
+    @property
+    def lam(self) -> torch.Tensor:
+        """lambda_a = sigma_a^2 / s_a^2, [D]."""
+        return torch.exp(2 * (self.log_noise - self.log_signal))
+
+    def _prior_chol(self) -> torch.Tensor:
+        eye = torch.eye(self.num_features, dtype=self.dtype)
+        return torch.sqrt(self.lam)[:, None, None] * eye
+
+    # --- features ---
+    def features(self, zs: torch.Tensor, log_lengthscale: torch.Tensor | None = None):
+        """phi of standardised inputs ``[*, d]`` -> ``[*, M]``."""
+        ll = self.log_lengthscale if log_lengthscale is None else log_lengthscale
+        proj = zs @ (self.omega / torch.exp(ll)).T
+        scale = math.sqrt(2.0 / self.num_features)
+        return scale * torch.cat([torch.cos(proj), torch.sin(proj)], -1)
+
+    def _inputs(self, state: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
+        z = torch.cat([state.to(self.dtype), action.to(self.dtype)], -1)
+        return (z - self.in_mean) / self.in_std
+
+    # --- data ---
+    def _data(self, td: TensorDictBase) -> tuple[torch.Tensor, torch.Tensor]:
+        """Standardisation-free (z, y) rows from a tensordict of transitions; rejects non-finite."""
+        x = td.get(self.state_key).to(self.dtype)
+        u = td.get(self.action_key).to(self.dtype)
+        xn = td.get(self.next_state_key).to(self.dtype)
+        z = torch.cat([x, u], -1).reshape(-1, self.in_dim)
+        y = (xn - x).reshape(-1, self.state_dim)
+        bad = ~(torch.isfinite(z).all(-1) & torch.isfinite(y).all(-1))
+        if bad.any():
+            rows = bad.nonzero().squeeze(-1)
+            raise ValueError(
+                f"{int(bad.sum())} of {len(bad)} transitions have NaN/inf in "
+                f"{self.state_key}, {self.action_key} or {self.next_state_key} (flattened rows "
+                f"{rows[:10].tolist()}{' ...' if len(rows) > 10 else ''}); drop or repair them "
+                "before fitting: the model was not changed"
+            )
+        return z, y
+
+    def _standardise(self, z, y):
+        return (z - self.in_mean) / self.in_std, (y - self.out_mean) / self.out_std
+
+    # --- learning ---
+    def fit(
+        self,
+        td: TensorDictBase,
+        optimize: bool = True,
+        refit_scalers: bool = True,
+        iterations: int = 100,
+        lr: float = 0.05,
+        max_points: int = 2000,
+    ) -> dict[str, float]:
+        """Batch fit on all transitions in ``td`` (any batch shape). Returns fit statistics."""
+        z, y = self._data(td)
+        if len(z) == 0:
+            raise ValueError("model.fit got no transitions")
+        if refit_scalers:
+            self.in_mean.copy_(z.mean(0))
+            self.in_std.copy_(z.std(0, correction=0).clamp_min(1e-6) if len(z) > 1 else 1.0)
+            self.out_mean.copy_(y.mean(0))
+            self.out_std.copy_(y.std(0, correction=0).clamp_min(1e-6) if len(y) > 1 else 1.0)
+        zs, ys = self._standardise(z, y)
+        stats = {}
+        if optimize and len(zs) > 1:
+            stats.update(self._optimize(zs, ys, iterations, lr, max_points))
+        phi = self.features(zs)
+        gram = phi.T @ phi
+        eye = torch.eye(self.num_features, dtype=self.dtype)
+        self.chol.copy_(torch.linalg.cholesky(gram + self.lam[:, None, None] * eye))
+        self.b.copy_(phi.T @ ys)
+        self.yy.copy_((ys * ys).sum(0))
+        self.count.fill_(len(zs))
+        self._cache = None
+        stats["nll_per_point"] = float(-self.log_marginal_likelihood().sum() / len(zs))
+        stats["points"] = len(zs)
+        return stats
+
+    def _optimize(self, zs, ys, iterations, lr, max_points) -> dict[str, float]:
+        if len(zs) > max_points:
+            g = torch.Generator().manual_seed(int(self.count) + len(zs))
+            idx = torch.randperm(len(zs), generator=g)[:max_points]
+            zs, ys = zs[idx], ys[idx]
+        params = [
+            self.log_lengthscale.detach().clone().requires_grad_(True),
+            self.log_signal.detach().clone().requires_grad_(True),
+            self.log_noise.detach().clone().requires_grad_(True),
+        ]
+        opt = torch.optim.Adam(params, lr=lr)
+        n = len(zs)
+        with torch.enable_grad():
+            for _ in range(iterations):
+                opt.zero_grad()
+                loss = -_log_ml(self, zs, ys, *params).sum() / n
+                loss.backward()
+                opt.step()
+                with torch.no_grad():
+                    params[2].clamp_(min=math.log(1e-3))  # noise floor, standardised units
+        with torch.no_grad():
+            self.log_lengthscale.copy_(params[0])
+            self.log_signal.copy_(params[1])
+            self.log_noise.copy_(params[2])
+        return {"hyper_nll_per_point": float(loss.detach())}
+
+    def update(self, td: TensorDictBase) -> None:
+        """Add transitions with exact rank-one Cholesky updates (O(D M^2) per sample)."""
+        z, y = self._data(td)
+        zs, ys = self._standardise(z, y)
+        phi = self.features(zs)
+        chol = self.chol
+        for k in range(len(phi)):
+            chol = _chol_rank_one_update(chol, phi[k])
+        self.chol.copy_(chol)
+        self.b.add_(phi.T @ ys)
+        self.yy.add_((ys * ys).sum(0))
+        self.count.add_(len(zs))
+        self._cache = None
+
+    def log_marginal_likelihood(self) -> torch.Tensor:
+        """Exact log p(Y) per output from the stored statistics, standardised units: [D]."""
+        return _log_ml_from_stats(
+            self.chol, self.b, self.yy, int(self.count), self.lam, self.log_noise
+        )
+
+    # --- posterior ---
+    def _posterior(self) -> dict[str, torch.Tensor]:
+        if self._cache is None:
+            mean = torch.cholesky_solve(self.b.T.unsqueeze(-1), self.chol).squeeze(-1)  # [D, M]
+            gram = self.chol[0] @ self.chol[0].T - self.lam[0] * torch.eye(
+                self.num_features, dtype=self.dtype
+            )
+            evals, evecs = torch.linalg.eigh(0.5 * (gram + gram.T))
+            evals = evals.clamp_min(0.0)
+            self._cache = {
+                "mean": mean,
+                "evecs": evecs,
+                "inv_eig": 1.0 / (evals[None, :] + self.lam[:, None]),  # [D, M]
+            }
+        return self._cache
+
+    def predict_standardised(self, zs: torch.Tensor):
+        """Mean [*, D], epistemic and aleatoric variance [*, D] of the standardised delta."""
+        post = self._posterior()
+        phi = self.features(zs)
+        mean = phi @ post["mean"].T
+        psi = phi @ post["evecs"]
+        noise = torch.exp(2 * self.log_noise)
+        epi = noise * ((psi * psi) @ post["inv_eig"].T)
+        return mean, epi, noise.expand_as(mean)
+
+    def predict(self, state: torch.Tensor, action: torch.Tensor):
+        """Next-state mean, epistemic and aleatoric variance (raw units), each ``[*, D]``."""
+        mean, epi, ale = self.predict_standardised(self._inputs(state, action))
+        s2 = self.out_std**2
+        return state.to(self.dtype) + self.out_mean + self.out_std * mean, epi * s2, ale * s2
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        mean, epi, ale = self.predict(
+            tensordict.get(self.state_key), tensordict.get(self.action_key)
+        )
+        tensordict.set(self.next_state_key, mean)
+        tensordict.set(self.var_key, epi + ale)
+        tensordict.set(self.epistemic_key, epi)
+        tensordict.set(self.aleatoric_key, ale)
+        return tensordict
+
+    # --- Gaussian inputs: exact moment matching of the features ---
+    def moment_match(self, mean_x: torch.Tensor, cov_x: torch.Tensor, action: torch.Tensor):
+        """x ~ N(mean_x [*, D], cov_x [*, D, D]), u deterministic [*, A] ->
+        (mean of x_next [*, D], cov of x_next [*, D, D]).
+
+        Exact first and second moments of x_next = x + delta under the model's predictive
+        distribution (delta's epistemic and aleatoric variance included)."""
+        post = self._posterior()
+        dtype = self.dtype
+        mean_x, cov_x, action = mean_x.to(dtype), cov_x.to(dtype), action.to(dtype)
+        dx = self.state_dim
+        # standardised input: zs = (z - m) / s, with u deterministic
+        mz = self._inputs(mean_x, action)
+        inv_s = 1.0 / self.in_std[:dx]
+        cov_zs = torch.zeros(*cov_x.shape[:-2], self.in_dim, self.in_dim, dtype=dtype)
+        cov_zs[..., :dx, :dx] = cov_x * inv_s[:, None] * inv_s[None, :]
+        w = self.omega / torch.exp(self.log_lengthscale)  # [K, d]
+        c = 2.0 / self.num_features
+        mu_p = mz @ w.T  # [*, K]
+        var_p = torch.einsum("kd,...de,ke->...k", w, cov_zs, w)
+        damp = torch.exp(-0.5 * var_p)
+        e_cos, e_sin = damp * torch.cos(mu_p), damp * torch.sin(mu_p)
+        e_phi = math.sqrt(c) * torch.cat([e_cos, e_sin], -1)  # [*, M]
+        # E[phi phi^T] from cos/sin products of sums and differences of the projections
+        sw = torch.einsum("kd,...de->...ke", w, cov_zs)  # Sigma w_k, [*, K, d]
+        cross = torch.einsum("...kd,ld->...kl", sw, w)  # w_k^T Sigma w_l
+        vd = var_p[..., :, None] + var_p[..., None, :] - 2 * cross
+        vs = var_p[..., :, None] + var_p[..., None, :] + 2 * cross
+        md = mu_p[..., :, None] - mu_p[..., None, :]
+        ms = mu_p[..., :, None] + mu_p[..., None, :]
+        ed, es = torch.exp(-0.5 * vd), torch.exp(-0.5 * vs)
+        cc = 0.5 * (ed * torch.cos(md) + es * torch.cos(ms))
+        ss = 0.5 * (ed * torch.cos(md) - es * torch.cos(ms))
+        sc = 0.5 * (es * torch.sin(ms) + ed * torch.sin(md))  # E[sin_k cos_l]
+        e_pp = c * torch.cat(
+            [torch.cat([cc, sc.transpose(-1, -2)], -1), torch.cat([sc, ss], -1)], -2
+        )  # [*, M, M]
+        beta = post["mean"]  # [D, M]
+        mean_f = e_phi @ beta.T  # [*, D]
+        cov_phi = e_pp - e_phi[..., :, None] * e_phi[..., None, :]
+        cov_f = torch.einsum("am,...mn,bn->...ab", beta, cov_phi, beta)
+        # epistemic: sigma_a^2 tr(A_a^-1 E[phi phi^T]) in the shared eigenbasis; plus noise
+        q = post["evecs"]
+        e_pp_q = torch.einsum("mi,...mn,ni->...i", q, e_pp, q)  # diag of Q^T E Q
+        noise = torch.exp(2 * self.log_noise)
+        epi = noise * (e_pp_q @ post["inv_eig"].T)
+        cov_f = cov_f + torch.diag_embed(epi + noise)
+        # input-output covariance Cov(zs, f) via Stein's lemma: E[zs phi] = mz E[phi] + Sigma dE
+        d_cos = -torch.einsum("...kd,...k->...kd", sw, e_sin)  # Sigma w_k * (-E[sin])
+        d_sin = torch.einsum("...kd,...k->...kd", sw, e_cos)
+        cov_z_phi = math.sqrt(c) * torch.cat([d_cos, d_sin], -2)  # [*, M, d]
+        cov_zf = torch.einsum("...md,am->...da", cov_z_phi, beta)  # [*, d, D]
+        # back to raw units, delta formulation
+        s_y = self.out_std
+        cov_x_delta = (self.in_std[:dx, None] * cov_zf[..., :dx, :]) * s_y[None, :]
+        mean_next = mean_x + self.out_mean + s_y * mean_f
+        cov_delta = cov_f * s_y[:, None] * s_y[None, :]
+        cov_next = cov_x + cov_delta + cov_x_delta + cov_x_delta.transpose(-1, -2)
+        return mean_next, 0.5 * (cov_next + cov_next.transpose(-1, -2))
+
+    def rollout_moments(self, mean_x0: torch.Tensor, cov_x0: torch.Tensor, actions: torch.Tensor):
+        """Chain ``moment_match`` over actions ``[*, H, A]``: means ``[*, H, D]``, covs
+        ``[*, H, D, D]`` of x_1..x_H."""
+        means, covs = [], []
+        m, s = mean_x0, cov_x0
+        for h in range(actions.shape[-2]):
+            m, s = self.moment_match(m, s, actions[..., h, :])
+            means.append(m)
+            covs.append(s)
+        return torch.stack(means, -2), torch.stack(covs, -3)
+
+    # --- particles ---
+    def sample_weights(self, num: int, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Posterior weight samples ``[num, D, M]`` (standardised units)."""
+        post = self._posterior()
+        eps = torch.randn(num, self.state_dim, self.num_features, generator=generator,
+                          dtype=self.dtype)  # fmt: skip
+        # w = mean + sigma L^-T eps  (A^-1 = L^-T L^-1)
+        lt = self.chol.transpose(-1, -2).unsqueeze(0).expand(num, -1, -1, -1)
+        dev = solve_triangular(lt, eps.unsqueeze(-1), upper=True).squeeze(-1)
+        return post["mean"] + torch.exp(self.log_noise)[:, None] * dev
+
+    def predict_with_weights(self, state, action, weights, noise: torch.Tensor | None = None):
+        """Next state under weight samples: ``state``/``action`` ``[P, *, .]``, ``weights``
+        ``[P, D, M]``; ``noise`` (standard normal ``[P, *, D]``) adds the aleatoric part."""
+        phi = self.features(self._inputs(state, action))  # [P, *, M]
+        flat = phi.reshape(phi.shape[0], -1, self.num_features)
+        delta = torch.einsum("pbm,pdm->pbd", flat, weights).reshape(*phi.shape[:-1], -1)
+        if noise is not None:
+            delta = delta + torch.exp(self.log_noise) * noise
+        return state.to(self.dtype) + self.out_mean + self.out_std * delta
+
+    # --- state ---
+    def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        out = super().load_state_dict(state_dict, strict=strict, assign=assign)
+        self._cache = None
+        return out
+
+
+def _chol_rank_one_update(chol: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
+    """L' with L' L'^T = L L^T + phi phi^T for a batch of lower factors ``[D, M, M]``, O(D M^2).
+
+    L' = L C with C the Cholesky factor of I + v v^T (v = L^-1 phi), which has the closed form
+    C_kk = sqrt(b_k / b_{k-1}), C_ik = v_i v_k / sqrt(b_k b_{k-1}) (i > k), b_k = 1 + sum_{j<=k}
+    v_j^2; the product needs only reverse cumulative sums of L's columns.
+    """
+    d, m, _ = chol.shape
+    v = solve_triangular(chol, phi.expand(d, m).unsqueeze(-1), upper=False).squeeze(-1)
+    beta = 1.0 + torch.cumsum(v * v, -1)
+    beta_prev = torch.cat([torch.ones_like(beta[:, :1]), beta[:, :-1]], -1)
+    diag = torch.sqrt(beta / beta_prev)
+    w = v / torch.sqrt(beta * beta_prev)
+    lv = chol * v.unsqueeze(-2)
+    tail = torch.flip(torch.cumsum(torch.flip(lv, [-1]), -1), [-1]) - lv  # sum over columns i > k
+    return chol * diag.unsqueeze(-2) + tail * w.unsqueeze(-2)
+
+
+def _log_ml_from_stats(chol, b, yy, n, lam, log_noise) -> torch.Tensor:
+    """log p(y_a) of Bayesian linear regression from L_a, Phi^T y_a, y_a^T y_a: [D]."""
+    m = chol.shape[-1]
+    alpha = solve_triangular(chol, b.T.unsqueeze(-1), upper=False).squeeze(-1)  # L^-1 b
+    quad = (yy - (alpha * alpha).sum(-1)) / torch.exp(2 * log_noise)
+    logdet_a = 2 * torch.log(torch.diagonal(chol, dim1=-2, dim2=-1)).sum(-1)
+    logdet_k = n * 2 * log_noise + logdet_a - m * torch.log(lam)
+    return -0.5 * (quad + logdet_k + n * math.log(2 * math.pi))
+
+
+def _log_ml(model: FourierGaussianModel, zs, ys, log_ls, log_signal, log_noise) -> torch.Tensor:
+    """Differentiable log marginal likelihood for hyperparameter optimisation: [D]."""
+    phi = model.features(zs, log_ls)
+    lam = torch.exp(2 * (log_noise - log_signal))
+    eye = torch.eye(model.num_features, dtype=phi.dtype)
+    chol = torch.linalg.cholesky(phi.T @ phi + lam[:, None, None] * eye)
+    return _log_ml_from_stats(chol, phi.T @ ys, (ys * ys).sum(0), len(zs), lam, log_noise)
