@@ -1,0 +1,190 @@
+"""FourierGaussianModel: exact-GP equivalence, incremental == batch, calibration, moments."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.modules.planners import CEMPlanner
+
+from torchrl_energy.models import FourierGaussianModel
+from torchrl_energy.models.model_env import EnergyModelEnv
+from torchrl_energy.motion import NominalMotion
+from torchrl_energy.transforms import MassFluctuationCost
+
+KEYS = {
+    "state_key": "x",
+    "action_key": "u",
+    "next_state_key": ("next", "x"),
+    "var_key": ("next", "var"),
+    "epistemic_key": ("next", "epi"),
+    "aleatoric_key": ("next", "ale"),
+}
+
+
+def pendulum(n: int, seed: int, noise: float = 0.01) -> TensorDict:
+    """Damped pendulum, dt = 0.05 s: x = [angle, rate], u = [torque]."""
+    g = torch.Generator().manual_seed(seed)
+    box = torch.tensor([3.0, 4.0], dtype=torch.float64)
+    x = (2 * torch.rand(n, 2, generator=g, dtype=torch.float64) - 1) * box
+    u = torch.rand(n, 1, generator=g, dtype=torch.float64) * 4 - 2
+    dt = 0.05
+    acc = -9.81 * torch.sin(x[:, 0]) - 0.5 * x[:, 1] + u[:, 0]
+    xn = x + dt * torch.stack([x[:, 1], acc], -1)
+    xn = xn + noise * torch.randn(n, 2, generator=g, dtype=torch.float64)
+    return TensorDict({"x": x, "u": u, "next": {"x": xn}}, [n])
+
+
+def model(m=128, seed=0, dtype=torch.float64):
+    return FourierGaussianModel(2, 1, m, seed=seed, dtype=dtype, **KEYS)
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    mdl = model(m=256)
+    mdl.fit(pendulum(1500, 0), iterations=150)
+    return mdl
+
+
+def test_predictions_equal_the_exact_gp_with_the_feature_kernel():
+    mdl = model(m=64)
+    data = pendulum(300, 1)
+    mdl.fit(data, iterations=30)
+    z, y = mdl._data(data)
+    zs, ys = mdl._standardise(z, y)
+    test = pendulum(50, 2)
+    zt, _ = mdl._data(test)
+    zts = (zt - mdl.in_mean) / mdl.in_std
+    mean, epi, ale = mdl.predict_standardised(zts)
+    phi, phit = mdl.features(zs), mdl.features(zts)
+    for a in range(2):
+        s2 = torch.exp(2 * mdl.log_signal[a])
+        n2 = torch.exp(2 * mdl.log_noise[a])
+        k = s2 * phi @ phi.T + n2 * torch.eye(len(zs), dtype=torch.float64)
+        ks = s2 * phit @ phi.T
+        gp_mean = ks @ torch.linalg.solve(k, ys[:, a])
+        gp_var = s2 * (phit * phit).sum(-1) - (ks * torch.linalg.solve(k, ks.T).T).sum(-1)
+        torch.testing.assert_close(mean[:, a], gp_mean, rtol=0, atol=1e-6)
+        torch.testing.assert_close(epi[:, a], gp_var, rtol=0, atol=1e-6)
+        torch.testing.assert_close(ale[:, a], n2.expand(50), rtol=0, atol=1e-12)
+
+
+def test_incremental_update_equals_batch_fit_after_1000_samples():
+    data = pendulum(1200, 3)
+    inc = model(m=128)
+    inc.fit(data[:200], iterations=30)
+    inc.update(data[200:700])
+    inc.update(data[700:])
+    batch = model(m=128)
+    batch.load_state_dict(inc.state_dict())
+    batch.fit(data, optimize=False, refit_scalers=False)
+    test = pendulum(100, 4)
+    a = inc.predict(test["x"], test["u"])
+    b = batch.predict(test["x"], test["u"])
+    for ta, tb in zip(a, b, strict=True):
+        torch.testing.assert_close(ta, tb, rtol=0, atol=1e-8)
+    torch.testing.assert_close(inc.chol, batch.chol, rtol=0, atol=1e-8)
+    torch.testing.assert_close(inc.log_marginal_likelihood(), batch.log_marginal_likelihood())
+
+
+def test_95_percent_intervals_cover_held_out_targets(fitted):
+    test = pendulum(3000, 5)
+    mean, epi, ale = fitted.predict(test["x"], test["u"])
+    z = (test["next", "x"] - mean) / torch.sqrt(epi + ale)
+    coverage = (z.abs() < 1.96).double().mean().item()
+    assert 0.90 <= coverage <= 0.99
+    rmse = (test["next", "x"] - mean).pow(2).mean().sqrt().item()
+    assert rmse < 0.03  # the noise is 0.01
+
+
+def test_moment_matching_matches_monte_carlo_over_10_steps(fitted):
+    torch.manual_seed(0)
+    x0 = torch.tensor([0.4, -0.5], dtype=torch.float64)
+    s0 = torch.tensor([[0.02, 0.005], [0.005, 0.05]], dtype=torch.float64)
+    us = 0.5 * torch.randn(10, 1, dtype=torch.float64)
+    means, covs = fitted.rollout_moments(x0, s0, us)
+    n = 100000
+    x = x0 + torch.randn(n, 2, dtype=torch.float64) @ torch.linalg.cholesky(s0).T
+    for h in range(10):
+        mu, epi, ale = fitted.predict(x, us[h].expand(n, 1))
+        x = mu + torch.sqrt(epi + ale) * torch.randn_like(mu)
+        mc_mean, mc_cov = x.mean(0), torch.cov(x.T)
+        assert (means[h] - mc_mean).norm() / mc_mean.norm() < 0.05
+        assert (covs[h] - mc_cov).norm() / mc_cov.norm() < 0.05
+
+
+def test_moment_matching_is_differentiable_in_the_action(fitted):
+    u = torch.zeros(10, 1, dtype=torch.float64, requires_grad=True)
+    means, covs = fitted.rollout_moments(
+        torch.tensor([0.2, 0.0], dtype=torch.float64), 0.01 * torch.eye(2, dtype=torch.float64), u
+    )
+    (means[-1].sum() + covs[-1].trace()).backward()
+    assert torch.isfinite(u.grad).all() and u.grad.abs().sum() > 0
+
+
+def test_weight_samples_reproduce_the_epistemic_variance(fitted):
+    test = pendulum(20, 6)
+    g = torch.Generator().manual_seed(0)
+    w = fitted.sample_weights(4000, generator=g)
+    x = test["x"].expand(4000, 20, 2)
+    u = test["u"].expand(4000, 20, 1)
+    preds = fitted.predict_with_weights(x, u, w)
+    mean, epi, _ = fitted.predict(test["x"], test["u"])
+    torch.testing.assert_close(preds.mean(0), mean, rtol=0, atol=4 * epi.sqrt().max().item() / 60)
+    ratio = preds.var(0) / epi
+    assert 0.85 < ratio.mean().item() < 1.15
+
+
+def test_nan_rows_are_rejected_by_count_and_leave_the_posterior_unchanged(fitted):
+    before = {k: v.clone() for k, v in fitted.state_dict().items()}
+    bad = pendulum(10, 7)
+    bad["x"][3, 0] = float("nan")
+    bad["next", "x"][8, 1] = float("inf")
+    with pytest.raises(ValueError, match=r"2 of 10 transitions .*\[3, 8\]"):
+        fitted.update(bad)
+    with pytest.raises(ValueError, match="2 of 10"):
+        fitted.fit(bad)
+    for k, v in fitted.state_dict().items():
+        assert torch.equal(v, before[k]), k
+
+
+def test_state_dict_round_trips_everything(fitted):
+    clone = model(m=256, seed=123)  # other frequencies until loaded
+    clone.load_state_dict(fitted.state_dict())
+    test = pendulum(30, 8)
+    for a, b in zip(
+        clone.predict(test["x"], test["u"]), fitted.predict(test["x"], test["u"]), strict=True
+    ):
+        assert torch.equal(a, b)
+
+
+def test_float32_model_and_tensordict_forward():
+    mdl = model(m=64, dtype=torch.float32)
+    data = pendulum(200, 9).float()
+    mdl.fit(data, iterations=20)
+    out = mdl(data[:5].clone())
+    assert out["next", "x"].dtype == torch.float32
+    assert (out["next", "var"] > 0).all()
+    torch.testing.assert_close(out["next", "var"], out["next", "epi"] + out["next", "ale"])
+
+
+def test_torchrl_cem_planner_runs_on_the_model_env():
+    torch.manual_seed(0)
+    mdl = FourierGaussianModel(num_features=64, dtype=torch.float32)
+    n = 200
+    td = TensorDict(
+        {
+            "energy": {"state": 0.05 * torch.randn(n, 10)},
+            "action": 5 * torch.rand(n, 7),
+            "next": {"energy": {"state": 0.05 * torch.randn(n, 10)}},
+        },
+        [n],
+    )
+    mdl.fit(td, iterations=5)
+    env = EnergyModelEnv(mdl, NominalMotion("z_lift"), MassFluctuationCost())
+    planner = CEMPlanner(env, planning_horizon=5, optim_steps=2, num_candidates=16, top_k=4)
+    state = env.reset()
+    state["energy", "mass_reference"] = torch.tensor([0.9])
+    action = planner(state)["action"]
+    assert action.shape == (1,) and -1 <= action.item() <= 1
+    assert 0 <= env.force_from_action(action).item() <= 15
