@@ -4,6 +4,7 @@ Compose them after a :class:`~torchrl_energy.motion.MotionPolicy` (which writes 
 in a ``TensorDictSequential``:
 
 * :class:`FixedForce`: a constant F* (the paper's Fig. 3 analysis).
+* :class:`RandomForce`: piecewise-constant random F* (the exploration trials of the learning loop).
 * :class:`FeedbackCtrl`: the paper's Feedback-Ctrl, F* = F0 + K * d with d the relative deviation
   of the tactile mass estimate from the episode's running reference, |m~ - m_ref| / m_ref. The
   deviation is guarded: 0 where the step is not valid or no reference exists yet, and capped at
@@ -19,7 +20,7 @@ from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 
-__all__ = ["FeedbackCtrl", "FixedForce"]
+__all__ = ["FeedbackCtrl", "FixedForce", "RandomForce"]
 
 
 def _check_force(name: str, value: float) -> None:
@@ -106,4 +107,52 @@ class FeedbackCtrl(TensorDictModuleBase):
             self.min_force, self.max_force
         )
         _set_force(tensordict, self.action_key, self.force_index, force)
+        return tensordict
+
+
+class RandomForce(TensorDictModuleBase):
+    """Piecewise-constant random F*, uniform in [low, high], a new value every ``hold`` seconds.
+
+    Stateless and reproducible: the value of period k = floor(t / hold) is drawn from a generator
+    seeded with (seed, k), t read from ``time_key`` (the last tactile sample time), so it works
+    batched, in parallel envs and after resets without carried state.
+    """
+
+    def __init__(
+        self,
+        low: float,
+        high: float,
+        hold: float = 1.0,
+        seed: int = 0,
+        time_key: NestedKey = ("tactile", "time"),
+        action_key: NestedKey = "action",
+        force_index: int = 6,
+    ):
+        super().__init__()
+        _check_force("RandomForce.low", low)
+        _check_force("RandomForce.high", high)
+        if not high >= low:
+            raise ValueError(f"RandomForce.high ({high}) must be >= RandomForce.low ({low})")
+        if not hold > 0:
+            raise ValueError(f"RandomForce.hold must be > 0 s, got {hold}")
+        self.low, self.high, self.hold, self.seed = low, high, hold, seed
+        self.time_key, self.action_key, self.force_index = time_key, action_key, force_index
+        self.in_keys = [time_key, action_key]
+        self.out_keys = [action_key]
+
+    def value(self, period: torch.Tensor) -> torch.Tensor:
+        flat = period.reshape(-1).tolist()
+        u = [
+            torch.rand(
+                (), generator=torch.Generator().manual_seed(self.seed * 1_000_003 + k)
+            ).item()
+            for k in flat
+        ]
+        u = torch.tensor(u, dtype=torch.float64).reshape(period.shape)
+        return self.low + (self.high - self.low) * u
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        t = tensordict.get(self.time_key)[..., -1].double()
+        period = torch.floor((t + 1e-6) / self.hold).long()
+        _set_force(tensordict, self.action_key, self.force_index, self.value(period))
         return tensordict

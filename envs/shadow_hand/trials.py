@@ -86,3 +86,39 @@ def run_fixed_force_trial(
         if record
         else None,
     )
+
+
+def collect_energy_trials(
+    mass: float = 0.9,
+    motion: str = "z_lift",
+    trials: int = 10,
+    force_range: tuple[float, float] = (3.0, 10.0),
+    hold: float = 1.0,
+    duration: float = 25.0,
+    seed: int = 0,
+):
+    """Transitions of ``trials`` episodes with piecewise-constant random F* (the learning loop's
+    exploration policy) through ``EnergyAbstraction``: a TensorDict ``[N]`` with
+    ``("energy", "state")``, ``action`` and ``("next", "energy", "state")`` among its keys."""
+    import torch
+    from tensordict.nn import TensorDictSequential
+    from torchrl.envs import TransformedEnv
+
+    from envs.shadow_hand.env import make_env
+    from torchrl_energy.baselines import RandomForce
+    from torchrl_energy.motion import MotionPolicy
+    from torchrl_energy.transforms import EnergyAbstraction
+
+    nominal = NominalMotion(motion)
+    env = TransformedEnv(
+        make_env(mass=mass, motion=nominal, duration=duration, seed=seed), EnergyAbstraction()
+    )
+    steps = int(round(duration / env.base_env.control_period))
+    out = []
+    for k in range(trials):
+        policy = TensorDictSequential(
+            MotionPolicy(nominal, env.base_env.control_period),
+            RandomForce(*force_range, hold=hold, seed=seed * 1000 + k),
+        )
+        out.append(env.rollout(steps, policy, break_when_any_done=True))
+    return torch.cat(out, 0)

@@ -379,8 +379,8 @@ def _chol_rank_one_update(chol: torch.Tensor, phi: torch.Tensor) -> torch.Tensor
     diag = torch.sqrt(beta / beta_prev)
     w = v / torch.sqrt(beta * beta_prev)
     lv = chol * v.unsqueeze(-2)
-    tail = torch.flip(torch.cumsum(torch.flip(lv, [-1]), -1), [-1]) - lv  # sum over columns i > k
-    return chol * diag.unsqueeze(-2) + tail * w.unsqueeze(-2)
+    tail = lv.sum(-1, keepdim=True) - lv.cumsum(-1)  # column k: sum of L[:, i] v_i over i > k
+    return torch.addcmul(chol * diag.unsqueeze(-2), tail, w.unsqueeze(-2))
 
 
 def _log_ml_from_stats(chol, b, yy, n, lam, log_noise) -> torch.Tensor:
