@@ -159,9 +159,9 @@ class FourierGaussianModel(TensorDictModuleBase):
             raise ValueError("model.fit got no transitions")
         if refit_scalers:
             self.in_mean.copy_(z.mean(0))
-            self.in_std.copy_(z.std(0, correction=0).clamp_min(1e-6) if len(z) > 1 else 1.0)
+            self.in_std.copy_(_scale(z))
             self.out_mean.copy_(y.mean(0))
-            self.out_std.copy_(y.std(0, correction=0).clamp_min(1e-6) if len(y) > 1 else 1.0)
+            self.out_std.copy_(_scale(y))
         zs, ys = self._standardise(z, y)
         stats = {}
         if optimize and len(zs) > 1:
@@ -233,8 +233,10 @@ class FourierGaussianModel(TensorDictModuleBase):
             )
             evals, evecs = torch.linalg.eigh(0.5 * (gram + gram.T))
             evals = evals.clamp_min(0.0)
+            eye = torch.eye(self.num_features, dtype=self.dtype).expand_as(self.chol)
             self._cache = {
                 "mean": mean,
+                "chol_inv_t": solve_triangular(self.chol, eye, upper=False).transpose(-1, -2),
                 "evecs": evecs,
                 "inv_eig": 1.0 / (evals[None, :] + self.lam[:, None]),  # [D, M]
             }
@@ -344,8 +346,7 @@ class FourierGaussianModel(TensorDictModuleBase):
         eps = torch.randn(num, self.state_dim, self.num_features, generator=generator,
                           dtype=self.dtype)  # fmt: skip
         # w = mean + sigma L^-T eps  (A^-1 = L^-T L^-1)
-        lt = self.chol.transpose(-1, -2).unsqueeze(0).expand(num, -1, -1, -1)
-        dev = solve_triangular(lt, eps.unsqueeze(-1), upper=True).squeeze(-1)
+        dev = torch.einsum("dmn,pdn->pdm", post["chol_inv_t"], eps)
         return post["mean"] + torch.exp(self.log_noise)[:, None] * dev
 
     def predict_with_weights(self, state, action, weights, noise: torch.Tensor | None = None):
@@ -363,6 +364,16 @@ class FourierGaussianModel(TensorDictModuleBase):
         out = super().load_state_dict(state_dict, strict=strict, assign=assign)
         self._cache = None
         return out
+
+
+def _scale(v: torch.Tensor) -> torch.Tensor:
+    """Standard deviation per column; 1 where a column is (nearly) constant in the data: a
+    constant input carries no information, and dividing by ~0 would make any later value
+    of it an extreme extrapolation."""
+    if len(v) < 2:
+        return torch.ones_like(v[0])
+    std = v.std(0, correction=0)
+    return torch.where(std > 1e-8 * (1 + v.abs().mean(0)), std, torch.ones_like(std))
 
 
 def _chol_rank_one_update(chol: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:

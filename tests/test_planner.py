@@ -1,0 +1,153 @@
+"""PMPC: finds a known optimum, respects bounds, survives NaN, composes with TorchRL."""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+import torch
+from tensordict import TensorDict
+from tensordict.nn import TensorDictSequential
+from torchrl.envs import Compose, TransformedEnv
+
+from envs.shadow_hand.env import make_env
+from torchrl_energy.models import FourierGaussianModel
+from torchrl_energy.motion import MotionPolicy, NominalMotion
+from torchrl_energy.planners import PMPC
+from torchrl_energy.transforms import EnergyAbstraction, MassFluctuationCost
+
+MOTION = NominalMotion("z_lift")
+SLIP = 0.05  # J of energy lost at zero force, decaying with F: slip(F) = SLIP exp(-F / 2)
+
+
+def steady_state(force: torch.Tensor) -> torch.Tensor:
+    """Energy state of the synthetic grasp: 1^T P^A = m P~^R + slip(F), P~^R = [0.1, 0, 0, 0]."""
+    x = torch.zeros(*force.shape, 10, dtype=torch.float64)
+    x[..., :3] = ((0.9 * 0.1 + SLIP * torch.exp(-force / 2)) / 3).unsqueeze(-1)
+    x[..., 3] = 0.1
+    return x
+
+
+@pytest.fixture(scope="module")
+def model():
+    g = torch.Generator().manual_seed(0)
+    n = 800
+    prev_force = 15 * torch.rand(n, generator=g, dtype=torch.float64)
+    x = steady_state(prev_force) + 1e-4 * torch.randn(n, 10, generator=g, dtype=torch.float64)
+    u = torch.zeros(n, 7, dtype=torch.float64)
+    u[:, :6] = MOTION.command(3 * torch.rand(n, generator=g, dtype=torch.float64))
+    u[:, 6] = 15 * torch.rand(n, generator=g, dtype=torch.float64)
+    xn = steady_state(u[:, 6]) + 1e-4 * torch.randn(n, 10, generator=g, dtype=torch.float64)
+    td = TensorDict({"energy": {"state": x}, "action": u, "next": {"energy": {"state": xn}}}, [n])
+    mdl = FourierGaussianModel(num_features=128)
+    mdl.fit(td, iterations=100)
+    return mdl
+
+
+def state_td(batch=()):
+    x0 = steady_state(torch.full(batch, 8.0, dtype=torch.float64)).float()
+    return TensorDict(
+        {
+            "energy": {"state": x0, "mass_reference": torch.full((*batch, 1), 0.9)},
+            "tactile": {"time": torch.zeros(*batch, 10)},
+            "action": torch.zeros(*batch, 7),
+        },
+        batch,
+    )
+
+
+def fixed_weights(model, monkeypatch, particles=4):
+    """Make the objective deterministic: every particle is the posterior mean."""
+    mean = model._posterior()["mean"]
+    monkeypatch.setattr(
+        model, "sample_weights", lambda num, generator=None: mean.expand(num, *mean.shape)
+    )
+
+
+COST = MassFluctuationCost(energy_scale=0.01, effort_weight=1.0)
+
+
+@pytest.mark.parametrize("method", ["cem", "gradient"])
+def test_both_methods_find_the_optimal_constant_force(model, monkeypatch, method):
+    fixed_weights(model, monkeypatch)
+    planner = PMPC(
+        model, COST, MOTION, method=method, knots=1, particles=4,
+        iterations=8, candidates=128, gradient_steps=60, learning_rate=0.3, initial_force=8.0,
+    )  # fmt: skip
+    # brute force over constant forces on the same objective
+    grid = torch.linspace(0, 15, 3001, dtype=torch.float64)
+    td = state_td()
+    velocity = planner._horizon_inputs(torch.zeros(()))
+    weights = model.sample_weights(4)
+    costs = planner.sequence_cost(
+        td["energy", "state"], td["energy", "mass_reference"], velocity,
+        grid[:, None].expand(-1, planner.horizon), weights,
+    )  # fmt: skip
+    best = grid[costs.argmin()].item()
+    assert 2.0 < best < 13.0  # an interior optimum: slip falls and effort rises with F
+    out = planner(td)
+    assert out["action"][6].item() == pytest.approx(best, rel=0.02)
+    assert not out["planner", "fallback"].item()
+
+
+def test_forces_stay_inside_the_bounds(model):
+    for method in ("cem", "gradient"):
+        planner = PMPC(model, COST, MOTION, method=method, force_bounds=(6.5, 9.0), init_std=50.0)
+        out = planner(state_td((4,)))
+        force, plan = out["action"][:, 6], out["planner", "plan"]
+        assert ((force >= 6.5) & (force <= 9.0)).all()
+        assert ((plan >= 6.5) & (plan <= 9.0)).all()
+        assert force.shape == (4,)
+
+
+def test_nan_model_falls_back_to_the_last_safe_force(model):
+    broken = copy.deepcopy(model)
+    broken.out_mean.fill_(float("nan"))
+    planner = PMPC(broken, COST, MOTION, initial_force=7.0)
+    out = planner(state_td())
+    assert out["planner", "fallback"].item()
+    assert out["action"][6].item() == 7.0
+    assert torch.isfinite(out["planner", "plan"]).all()
+
+
+def test_no_mass_reference_falls_back_unless_a_prior_is_given(model):
+    td = state_td()
+    td["energy", "mass_reference"] = torch.zeros(1)
+    out = PMPC(model, COST, MOTION, initial_force=6.0)(td.clone())
+    assert out["planner", "fallback"].item() and out["action"][6].item() == 6.0
+    out = PMPC(model, COST, MOTION, reference_prior=0.9)(td.clone())
+    assert not out["planner", "fallback"].item()
+
+
+def test_bad_settings_are_rejected_by_name(model):
+    with pytest.raises(ValueError, match="planner.method"):
+        PMPC(model, COST, MOTION, method="mppi")
+    with pytest.raises(ValueError, match="planner.force_bounds"):
+        PMPC(model, COST, MOTION, force_bounds=(5.0, 1.0))
+    with pytest.raises(ValueError, match="planner.knots"):
+        PMPC(model, COST, MOTION, knots=20)
+
+
+def test_planner_in_env_rollout_with_warm_start_in_the_tensordict():
+    env = make_env(mass=0.9, duration=1.0, seed=0)
+    # a model of the real env's energy states, from a short random-force rollout
+    from envs.shadow_hand.trials import collect_energy_trials
+
+    data = collect_energy_trials(0.9, "z_lift", trials=1, force_range=(5.0, 10.0), duration=3.0)
+    mdl = FourierGaussianModel(num_features=64, dtype=torch.float64)
+    mdl.fit(data, iterations=20)
+    planner = PMPC(mdl, MassFluctuationCost(effort_weight=0.1), MOTION, force_bounds=(2.0, 12.0),
+                   reference_prior=0.9, candidates=16, iterations=2)  # fmt: skip
+    tenv = TransformedEnv(
+        env, Compose(EnergyAbstraction(), MassFluctuationCost(effort_weight=0.1), planner.primer())
+    )
+    policy = TensorDictSequential(MotionPolicy(MOTION, 0.1), planner)
+    r = tenv.rollout(10, policy)
+    force = r["action"][:, 6]
+    assert ((force >= 2.0) & (force <= 12.0)).all()
+    # the plan made at t is carried to t + 1 and restarts with the episode
+    assert not r["planner", "warm"][0].item() and r["planner", "warm"][1:].all()
+    assert r["next", "planner", "has_plan"].all()
+    torch.testing.assert_close(r["next", "planner", "plan"][:-1], r["planner", "plan"][:-1])
+    td = tenv.reset()
+    assert not td["planner", "has_plan"].any()

@@ -1,0 +1,361 @@
+"""Probabilistic MPC for the grasp force (paper eq. 8): CEM and gradient planners.
+
+Each control step, ``PMPC`` chooses the force sequence F*_{t..t+H-1} that minimises the expected
+mass-fluctuation cost (``MassFluctuationCost``) of the energy states the learned
+``FourierGaussianModel`` predicts, while the nominal motion fixes the velocity part of u for every
+future step. It writes ``action[..., 6]`` = the first force (the velocity part, written by a
+``MotionPolicy`` before it, is left alone).
+
+Uncertainty: ``"particles"`` rolls every candidate out under P posterior weight samples (drawn
+once per call and shared by all candidates: common random numbers), the aleatoric noise entering
+the cost in closed form; ``"moments"`` chains the exact moment matching (mean and covariance;
+the cost expectation is then exact per step). A risk term adds ``risk`` x the std of the total
+cost across particles (particles only).
+
+Methods: ``"cem"`` samples candidate sequences from a Gaussian in force units, clipped to the
+bounds, keeps the elites, refits mean and std (with a floor ``min_std``), warm-started from the
+previous plan shifted by one step. ``"gradient"`` runs Adam on the sequence through the
+differentiable rollout (it opens ``torch.enable_grad()`` itself: collectors run policies under
+no_grad), projecting to the bounds after each step.
+
+Safety: the emitted force is always inside ``force_bounds``; if the optimisation yields a
+non-finite value, or no mass reference exists yet (the cost is then undefined), it emits the last
+safe force (the previous plan's next force, or ``initial_force``) and sets
+``("planner", "fallback")``.
+
+Warm start lives in the tensordict: ``("planner", "plan")`` [H] and ``("planner", "has_plan")``
+[1], registered on the env by ``PMPC.primer()`` (a ``TensorDictPrimer``: zero at every reset). The
+planner reads the carried plan from the root entry and replaces it with the new one; the primer
+copies it into ``"next"`` and ``step_mdp`` carries it on. Without the primer the planner simply
+starts cold every step.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictModuleBase
+from tensordict.utils import NestedKey
+from torchrl.data import Binary, Composite, Unbounded
+from torchrl.envs.transforms import TensorDictPrimer
+
+from torchrl_energy.models.fourier import FourierGaussianModel
+from torchrl_energy.motion import NominalMotion
+from torchrl_energy.transforms import MassFluctuationCost, residual_vector
+
+__all__ = ["PMPC"]
+
+
+class PMPC(TensorDictModuleBase):
+    """Probabilistic MPC over the grasp force (see the module docstring).
+
+    Args:
+        model: the fitted world model.
+        cost: the mass-fluctuation cost (its scale and effort weight define the objective).
+        motion: nominal motion supplying the velocity part of u over the horizon.
+        method: ``"cem"`` or ``"gradient"``.
+        uncertainty: ``"particles"`` or ``"moments"``.
+        horizon: H steps of ``control_period`` s.
+        force_bounds: hard bounds of F*, N.
+        particles: P weight samples (``"particles"``).
+        candidates, elites, iterations, init_std, min_std: CEM settings (forces in N).
+        knots: the decision variable is the force at ``knots`` evenly spaced points of the
+            horizon, linearly interpolated (1 = a constant force); None = all H forces.
+        gradient_steps, learning_rate: gradient settings (Adam, lr in N). Few steps suffice in
+            closed loop, where each plan starts from the previous one.
+        risk: beta of mean + beta * std over particles.
+        initial_force: the safe force before any plan exists, N.
+        reference_prior: mass used where the episode has no reference yet (e.g. the previous
+            trial's final estimate); None = fall back to the safe force there.
+        seed: seeds the particle and CEM noise (a generator owned by the planner).
+        dtype: of the particle rollouts (float32: half the cost of float64, ample for planning).
+    """
+
+    def __init__(
+        self,
+        model: FourierGaussianModel,
+        cost: MassFluctuationCost,
+        motion: NominalMotion,
+        method: str = "cem",
+        uncertainty: str = "particles",
+        horizon: int = 10,
+        control_period: float = 0.1,
+        force_bounds: tuple[float, float] = (0.0, 15.0),
+        particles: int = 8,
+        candidates: int = 64,
+        elites: int = 8,
+        iterations: int = 4,
+        init_std: float = 3.0,
+        min_std: float = 0.2,
+        knots: int | None = 3,
+        gradient_steps: int = 4,
+        learning_rate: float = 1.0,
+        risk: float = 0.0,
+        initial_force: float | None = None,
+        reference_prior: float | None = None,
+        seed: int = 0,
+        dtype: torch.dtype = torch.float32,
+        state_key: NestedKey = ("energy", "state"),
+        reference_key: NestedKey = ("energy", "mass_reference"),
+        time_key: NestedKey = ("tactile", "time"),
+        action_key: NestedKey = "action",
+        force_index: int = 6,
+    ):
+        super().__init__()
+        if method not in ("cem", "gradient"):
+            raise ValueError(f"planner.method must be 'cem' or 'gradient', got {method!r}")
+        if uncertainty not in ("particles", "moments"):
+            raise ValueError(
+                f"planner.uncertainty must be 'particles' or 'moments', got {uncertainty!r}"
+            )
+        f_min, f_max = force_bounds
+        if not (math.isfinite(f_min) and math.isfinite(f_max) and 0 <= f_min < f_max):
+            raise ValueError(f"planner.force_bounds must be finite, 0 <= min < max: {force_bounds}")
+        for name, v in (("horizon", horizon), ("particles", particles), ("iterations", iterations)):
+            if int(v) < 1:
+                raise ValueError(f"planner.{name} must be >= 1, got {v}")
+        if not 1 <= elites <= candidates:
+            raise ValueError(f"planner.elites must be in [1, candidates], got {elites}")
+        self.model, self.cost, self.motion = model, cost, motion
+        self.method, self.uncertainty = method, uncertainty
+        self.horizon, self.control_period = int(horizon), control_period
+        self.f_min, self.f_max = float(f_min), float(f_max)
+        self.particles, self.candidates, self.elites = particles, candidates, elites
+        self.iterations, self.init_std, self.min_std = iterations, init_std, min_std
+        if knots is not None and not 1 <= knots <= horizon:
+            raise ValueError(f"planner.knots must be in [1, horizon] or None, got {knots}")
+        self.knots = horizon if knots is None else int(knots)
+        interp, index = _interpolation(self.knots, self.horizon)
+        self.register_buffer("interp", interp)  # [K, H]
+        self.knot_index = index  # horizon steps at the knots
+        self.gradient_steps, self.learning_rate, self.risk = gradient_steps, learning_rate, risk
+        self.initial_force = 0.5 * (f_min + f_max) if initial_force is None else initial_force
+        self.initial_force = min(max(self.initial_force, self.f_min), self.f_max)
+        self.reference_prior = reference_prior
+        self.generator = torch.Generator().manual_seed(seed)
+        self.dtype = dtype
+        self.state_key, self.reference_key, self.time_key = state_key, reference_key, time_key
+        self.action_key, self.force_index = action_key, force_index
+        self.plan_key, self.has_plan_key = ("planner", "plan"), ("planner", "has_plan")
+        self.fallback_key, self.cost_key = ("planner", "fallback"), ("planner", "expected_cost")
+        self.warm_key = ("planner", "warm")  # this step's plan started from the previous one
+        self.in_keys = [state_key, reference_key, time_key, action_key]
+        self.out_keys = [
+            action_key,
+            self.fallback_key,
+            self.cost_key,
+            self.warm_key,
+            self.plan_key,
+            self.has_plan_key,
+        ]
+
+    # --- env integration ---
+    def primer(self) -> TensorDictPrimer:
+        """Registers the warm-start keys on an env (reset to zero with every episode)."""
+        return TensorDictPrimer(
+            Composite(
+                planner=Composite(
+                    plan=Unbounded((self.horizon,), dtype=torch.float32),
+                    has_plan=Binary(n=1, shape=(1,), dtype=torch.bool),
+                )
+            ),
+            default_value=0.0,
+        )
+
+    # --- rollout and cost of force sequences ---
+    def _horizon_inputs(self, t: torch.Tensor) -> torch.Tensor:
+        """Velocity commands at the end of each future period: [*B, H, 6]."""
+        k = torch.arange(1, self.horizon + 1, dtype=torch.float64)
+        times = t.double().unsqueeze(-1) + k * self.control_period
+        return self.motion.command(times)
+
+    def sequence_cost(
+        self,
+        x0: torch.Tensor,
+        m_ref: torch.Tensor,
+        velocity: torch.Tensor,
+        forces: torch.Tensor,
+        weights: torch.Tensor | None = None,
+    ) -> torch.Tensor:
+        """Expected total cost of force sequences.
+
+        ``x0`` [*B, D], ``m_ref`` [*B, 1], ``velocity`` [*B, H, 6], ``forces`` [*B, C, H];
+        ``weights`` [P, D, M] for particles. Returns [*B, C].
+        """
+        model, dtype = self.model, self.model.dtype
+        x0, m_ref = x0.to(dtype), m_ref.to(dtype)
+        forces = forces.to(dtype)
+        c_vec = residual_vector(m_ref).unsqueeze(-2)  # [*B, 1, D]
+        s2 = self.cost.energy_scale**2
+        effort = (self.cost.effort_weight * (forces / self.cost.force_scale) ** 2).sum(-1)
+        if self.uncertainty == "moments":
+            mean = x0.unsqueeze(-2).expand(*forces.shape[:-1], x0.shape[-1])
+            cov = torch.zeros(*mean.shape, mean.shape[-1], dtype=dtype)
+            total = torch.zeros(forces.shape[:-1], dtype=dtype)
+            for h in range(self.horizon):
+                vel = velocity[..., h, :].to(dtype).unsqueeze(-2).expand(*forces.shape[:-1], 6)
+                u = torch.cat([vel, forces[..., h : h + 1]], -1)
+                mean, cov = model.moment_match(mean, cov, u)
+                e = (c_vec * mean).sum(-1)
+                var = torch.einsum(
+                    "...i,...ij,...j->...", c_vec.expand_as(mean), cov, c_vec.expand_as(mean)
+                )
+                total = total + (e * e + var) / s2
+            return total + effort
+        return self._particle_cost(self._prepare(x0, m_ref, velocity, weights), forces) + effort
+
+    def _prepare(self, x0, m_ref, velocity, weights) -> dict:
+        """Constants of a planning call's particle rollouts (folded standardisation)."""
+        model, dtype = self.model, self.dtype
+        dx = model.state_dim
+        w = model.omega / torch.exp(model.log_lengthscale)  # [K, d]
+        s_in, m_in = model.in_std, model.in_mean
+        scale = math.sqrt(2.0 / model.num_features)
+        c_vec = residual_vector(m_ref.to(model.dtype))  # [*B, D]
+        ale = torch.exp(2 * model.log_noise) * model.out_std**2
+        prep = {
+            "x0": x0,
+            "wx": (w[:, :dx] / s_in[:dx]).T,  # [D, K]
+            "wf": w[:, -1] / s_in[-1],  # [K]
+            "proj_v": velocity.to(w.dtype) @ (w[:, dx:-1] / s_in[dx:-1]).T - (m_in / s_in) @ w.T,
+            "out": (weights * (model.out_std[:, None] * scale)).transpose(-1, -2),  # [P, M, D]
+            "out_mean": model.out_mean,
+            "c": c_vec,
+            "ale_cost": ((c_vec**2) * ale).sum(-1),  # [*B]
+        }
+        return {k: v.to(dtype).contiguous() for k, v in prep.items()}
+
+    def _particle_cost(self, prep: dict, forces: torch.Tensor) -> torch.Tensor:
+        """Mean (+ risk x std) over particles of the summed expected cost: [*B, C]."""
+        out = prep["out"]
+        p = out.shape[0]
+        forces = forces.to(prep["x0"].dtype)
+        lead = forces.shape[:-1]  # [*B, C]
+        x = prep["x0"].unsqueeze(-2).expand(*lead, -1).unsqueeze(0).expand(p, *lead, -1)
+        proj_f = forces.unsqueeze(-1) * prep["wf"]  # [*B, C, H, K]
+        c = prep["c"].unsqueeze(-2)  # [*B, 1, D]
+        total = torch.zeros(p, *lead, dtype=x.dtype)
+        s2 = self.cost.energy_scale**2
+        for h in range(self.horizon):
+            proj = x @ prep["wx"] + prep["proj_v"][..., h, :].unsqueeze(-2) + proj_f[..., h, :]
+            feat = torch.cat([torch.cos(proj), torch.sin(proj)], -1).reshape(p, -1, out.shape[1])
+            x = x + prep["out_mean"] + torch.bmm(feat, out).reshape(x.shape)
+            e = (x * c).sum(-1)
+            total = total + e * e
+        total = (total + self.horizon * prep["ale_cost"].unsqueeze(-1)) / s2
+        if self.risk and p > 1:
+            return total.mean(0) + self.risk * total.std(0)
+        return total.mean(0)
+
+    # --- optimisers (over knot values [*B, K]; forces = knots @ interp) ---
+    def _evaluate(self, knots: torch.Tensor, ctx: dict) -> torch.Tensor:
+        forces = knots @ self.interp.to(knots.dtype)
+        effort = (self.cost.effort_weight * (forces / self.cost.force_scale) ** 2).sum(-1)
+        if self.uncertainty == "particles":
+            return self._particle_cost(ctx["prep"], forces) + effort
+        return self.sequence_cost(ctx["x0"], ctx["m_ref"], ctx["velocity"], forces)
+
+    def _cem(self, mean: torch.Tensor, ctx: dict):
+        std = torch.full_like(mean, self.init_std)
+        lo, hi = self.f_min, self.f_max
+        best_cost = torch.full(mean.shape[:-1], float("inf"), dtype=mean.dtype)
+        best = mean.clone()
+        for _ in range(self.iterations):
+            noise = torch.randn(
+                *mean.shape[:-1], self.candidates, self.knots,
+                generator=self.generator, dtype=mean.dtype,
+            )  # fmt: skip
+            cand = (mean.unsqueeze(-2) + std.unsqueeze(-2) * noise).clamp(lo, hi)
+            cand[..., 0, :] = mean.clamp(lo, hi)  # the current mean stays a candidate
+            costs = self._evaluate(cand, ctx)
+            costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
+            top = costs.topk(self.elites, dim=-1, largest=False)
+            idx = top.indices.unsqueeze(-1).expand(*top.indices.shape, self.knots)
+            elite = cand.gather(-2, idx)
+            mean = elite.mean(-2)
+            if self.elites > 1:
+                std = elite.std(-2).clamp_min(self.min_std)
+            improved = top.values[..., 0] < best_cost
+            best = torch.where(improved.unsqueeze(-1), elite[..., 0, :], best)
+            best_cost = torch.where(improved, top.values[..., 0], best_cost)
+        return best, best_cost
+
+    def _gradient(self, mean: torch.Tensor, ctx: dict):
+        lo, hi = self.f_min, self.f_max
+        with torch.enable_grad():
+            knots = mean.detach().clamp(lo, hi).clone().requires_grad_(True)
+            opt = torch.optim.Adam([knots], lr=self.learning_rate)
+            for _ in range(self.gradient_steps):
+                opt.zero_grad()
+                self._evaluate(knots.unsqueeze(-2), ctx).sum().backward()
+                opt.step()
+                with torch.no_grad():
+                    knots.clamp_(lo, hi)
+        with torch.no_grad():
+            final = self._evaluate(knots.detach().unsqueeze(-2), ctx).squeeze(-1)
+        return knots.detach(), final
+
+    # --- policy ---
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        dtype = self.model.dtype
+        x0 = tensordict.get(self.state_key)
+        batch = x0.shape[:-1]
+        m_ref = tensordict.get(self.reference_key).to(dtype)
+        t = tensordict.get(self.time_key)[..., -1].to(dtype)
+        prev = tensordict.get(self.plan_key, None)
+        has_prev = tensordict.get(self.has_plan_key, None)
+        if prev is None or has_prev is None:
+            prev = torch.zeros(*batch, self.horizon, dtype=dtype)
+            has_prev = torch.zeros(*batch, 1, dtype=torch.bool)
+        prev = prev.to(dtype)
+        # warm start: the previous plan shifted by one step (its last force repeated)
+        shifted = torch.cat([prev[..., 1:], prev[..., -1:]], -1)
+        start = torch.where(has_prev, shifted, torch.full_like(shifted, self.initial_force))
+        safe = start[..., 0]
+        no_ref = m_ref.squeeze(-1) <= 0
+        if self.reference_prior is not None:
+            m_ref = torch.where(m_ref > 0, m_ref, torch.full_like(m_ref, self.reference_prior))
+            no_ref = torch.zeros_like(no_ref)
+        velocity = self._horizon_inputs(t)
+        weights = None
+        if self.uncertainty == "particles":
+            weights = self.model.sample_weights(self.particles, generator=self.generator)
+        ctx = {"x0": x0, "m_ref": m_ref, "velocity": velocity}
+        if weights is not None:
+            ctx["prep"] = self._prepare(x0, m_ref, velocity, weights)
+        knots0 = start[..., self.knot_index]
+        optimise = self._cem if self.method == "cem" else self._gradient
+        with torch.no_grad():
+            knots, cost = optimise(knots0.to(dtype), ctx)
+        plan = knots @ self.interp.to(knots.dtype)
+        bad = ~torch.isfinite(plan).all(-1) | ~torch.isfinite(cost) | no_ref
+        plan = torch.where(bad.unsqueeze(-1), start, plan).clamp(self.f_min, self.f_max)
+        force = torch.where(bad, safe, plan[..., 0]).clamp(self.f_min, self.f_max)
+        action = tensordict.get(self.action_key, None)
+        if action is None:
+            action = torch.zeros(*batch, 7, dtype=x0.dtype)
+        action = action.clone()
+        action[..., self.force_index] = force.to(action.dtype)
+        tensordict.set(self.action_key, action)
+        tensordict.set(self.fallback_key, bad.unsqueeze(-1))
+        tensordict.set(self.warm_key, has_prev.clone())
+        tensordict.set(
+            self.cost_key, torch.where(bad, torch.zeros_like(cost), cost).unsqueeze(-1).to(x0.dtype)
+        )
+        # the new plan replaces the carried one; the primer copies it into "next"
+        tensordict.set(self.plan_key, plan.to(torch.float32))
+        tensordict.set(self.has_plan_key, torch.ones(*batch, 1, dtype=torch.bool))
+        return tensordict
+
+
+def _interpolation(knots: int, horizon: int) -> tuple[torch.Tensor, list[int]]:
+    """Linear interpolation matrix [knots, horizon] from knot values to the horizon's forces,
+    knots at evenly spaced steps (the first and the last); one knot = a constant force."""
+    if knots == 1:
+        return torch.ones(1, horizon, dtype=torch.float64), [0]
+    pos = torch.linspace(0, horizon - 1, knots, dtype=torch.float64)
+    steps = torch.arange(horizon, dtype=torch.float64)
+    interp = (1 - (steps[None, :] - pos[:, None]).abs() / (pos[1] - pos[0])).clamp_min(0.0)
+    return interp, [int(round(float(x))) for x in pos]
