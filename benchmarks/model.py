@@ -12,8 +12,9 @@ and test. One thread.
 * ``mm_vs_mc_rel_err``: largest relative error (norm) of the 10-step moment-matched mean and
   covariance against 1e5 Monte Carlo rollouts of the same predictive distribution.
 * ``exact_gp_rmse_ratio`` (ours / exact GP, test RMSE in standardised units) and
-  ``exact_gp_predict_speedup`` (exact GP predict time / ours), with gpytorch (``pip install
-  -e '.[bench]'``); null when gpytorch is not installed.
+  ``exact_gp_predict_speedup`` (exact GP predict time / ours) for the largest M (``exact_gp_m``;
+  every M in ``exact_gp_by_m``), with gpytorch (``pip install -e '.[bench]'``); null when
+  gpytorch is not installed.
 
     python benchmarks/model.py [--quick] [--out benchmarks/out]
 
@@ -213,6 +214,18 @@ def main(argv: list[str] | None = None) -> dict:
     except ImportError:
         print("gpytorch not installed (pip install -e '.[bench]'): exact GP comparison skipped")
     ours = accuracy[256] if 256 in accuracy else accuracy[sizes[-1]]
+    by_m = (
+        {
+            m: {
+                "rmse_ratio": round(accuracy[m]["rmse"] / gp["rmse"], 3),
+                "predict_speedup": round(gp["predict_s"] / (predict_us[m] * 1e-6), 1),
+            }
+            for m in sizes
+        }
+        if gp
+        else None
+    )
+    top = sizes[-1]  # the headline comparison: the largest model
     summary = {
         "update_us": update_us,
         "predict_us": predict_us,
@@ -221,12 +234,10 @@ def main(argv: list[str] | None = None) -> dict:
         "accuracy": accuracy,
         "coverage95": ours["coverage95"],
         "mm_vs_mc_rel_err": round(mm_err, 4),
-        "exact_gp_rmse_ratio": round(ours["rmse"] / gp["rmse"], 3) if gp else None,
-        "exact_gp_predict_speedup": (
-            round(gp["predict_s"] / (predict_us[256] * 1e-6), 1)
-            if gp and 256 in predict_us
-            else None
-        ),
+        "exact_gp_rmse_ratio": by_m[top]["rmse_ratio"] if gp else None,
+        "exact_gp_predict_speedup": by_m[top]["predict_speedup"] if gp else None,
+        "exact_gp_m": top,
+        "exact_gp_by_m": by_m,
         "exact_gp": gp,
         "n_train": n_train,
         "n_test": len(test),
