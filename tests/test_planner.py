@@ -73,6 +73,7 @@ def test_both_methods_find_the_optimal_constant_force(model, monkeypatch, method
     planner = PMPC(
         model, COST, MOTION, method=method, knots=1, particles=4,
         iterations=8, candidates=128, gradient_steps=60, learning_rate=0.3, initial_force=8.0,
+        max_force_change=None,
     )  # fmt: skip
     # brute force over constant forces on the same objective
     grid = torch.linspace(0, 15, 3001, dtype=torch.float64)
@@ -151,3 +152,11 @@ def test_planner_in_env_rollout_with_warm_start_in_the_tensordict():
     torch.testing.assert_close(r["next", "planner", "plan"][:-1], r["planner", "plan"][:-1])
     td = tenv.reset()
     assert not td["planner", "has_plan"].any()
+
+
+def test_force_rate_limit_bounds_the_change_per_step(model):
+    planner = PMPC(model, COST, MOTION, initial_force=12.0, max_force_change=1.5)
+    out = planner(state_td())  # the optimum (~5 N) is far below: it may only step down 1.5 N
+    assert 10.5 - 1e-5 <= out["action"][6].item() < 10.8  # at (or just above) the rate limit
+    steps = torch.diff(torch.cat([torch.tensor([12.0]), out["planner", "plan"]]))
+    assert (steps.abs() <= 1.5 + 1e-5).all()

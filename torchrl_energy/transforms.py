@@ -104,10 +104,10 @@ class EnergyAbstraction(Transform):
 
     def _summarize(self, td: TensorDictBase) -> WindowSummary:
         return summarize_window(
-            td.get(self.force_key),
-            td.get(self.position_key),
+            td.get(self.force_key).double(),
+            td.get(self.position_key).double(),
             td.get(self.contact_key),
-            td.get(self.time_key),
+            td.get(self.time_key).double(),
             self.cfg,
         )
 
@@ -178,8 +178,11 @@ class EnergyAbstraction(Transform):
         return out, carry
 
     def _write(self, td: TensorDictBase, out: dict, carry: dict | None) -> TensorDictBase:
+        # computed in float64 (reproducible to the last bit of the float32 observations);
+        # stored in the observations' dtype, the carry in float64
+        dtype = td.get(self.time_key).dtype
         for name, value in out.items():
-            td.set(_key(self.prefix, name), value)
+            td.set(_key(self.prefix, name), value if value.dtype == torch.bool else value.to(dtype))
         if carry is not None:
             for name, value in carry.items():
                 td.set(self._carry_key(name), value)
@@ -290,7 +293,7 @@ class EnergyAbstraction(Transform):
 
     def _carry_specs(self, shape, f: int, dtype) -> dict:
         def real(*tail):
-            return Unbounded(shape=shape + tail, dtype=dtype)
+            return Unbounded(shape=shape + tail, dtype=torch.float64)
 
         def flag(*tail):
             return Binary(n=tail[-1], shape=shape + tail, dtype=torch.bool)
@@ -347,13 +350,14 @@ class EnergyObserved(EnergyAbstraction):
         ]
 
     def _summarize(self, td: TensorDictBase) -> WindowSummary:
-        force = td.get(self.force_key).sum(-2, keepdim=True)
+        force = td.get(self.force_key).double().sum(-2, keepdim=True)
         contact = td.get(self.contact_key).any(-1, keepdim=True)
-        position = td.get(self.object_trajectory_key).unsqueeze(-2)
-        orientation = quaternion_to_rotation_vector(td.get(self.object_orientation_key))
+        position = td.get(self.object_trajectory_key).double().unsqueeze(-2)
+        orientation = quaternion_to_rotation_vector(td.get(self.object_orientation_key).double())
         return summarize_window(
-            force, position, contact, td.get(self.time_key), self.cfg, orientation=orientation
-        )
+            force, position, contact, td.get(self.time_key).double(), self.cfg,
+            orientation=orientation,
+        )  # fmt: skip
 
     def _n_fingers(self, spec: Composite) -> int:
         return 1

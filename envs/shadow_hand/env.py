@@ -253,7 +253,7 @@ def make_env(
     motion: str | NominalMotion = "z_lift",
     size: tuple[float, float, float] | None = None,
     friction: float | None = None,
-    sensor: TactileSensorConfig | dict | None = None,
+    sensor: TactileSensorConfig | dict | str | None = None,
     seed: int | None = None,
     sensor_rate: float | None = None,
     duration: float | None = None,
@@ -262,6 +262,11 @@ def make_env(
     """Factory for :class:`ShadowHandGraspEnv` (picklable through ``functools.partial`` for
     ``ParallelEnv``). ``sensor`` may be a dict of :class:`TactileSensorConfig` fields;
     ``sensor_rate`` (Hz) and ``duration`` (s) override the task's."""
+    if isinstance(sensor, str):
+        presets = {"ideal": TactileSensorConfig, "realistic": TactileSensorConfig.realistic}
+        if sensor not in presets:
+            raise ValueError(f"sensor must be one of {sorted(presets)} or a config, got {sensor!r}")
+        sensor = presets[sensor]()
     if isinstance(sensor, dict):
         sensor = TactileSensorConfig(**sensor)
     task = kwargs.pop("task", None) or TaskConfig()

@@ -97,6 +97,9 @@ class FourierGaussianModel(TensorDictModuleBase):
         self.register_buffer("b", torch.zeros(num_features, out, **kw))  # Phi^T Y
         self.register_buffer("yy", torch.zeros(out, **kw))  # sum y^2
         self.register_buffer("count", torch.zeros((), dtype=torch.long))
+        # range of the states seen in the data (planners keep imagined states inside it)
+        self.register_buffer("state_min", torch.full((out,), -math.inf, **kw))
+        self.register_buffer("state_max", torch.full((out,), math.inf, **kw))
         self._cache: dict[str, torch.Tensor] | None = None
 
     # --- hyperparameters ---
@@ -163,6 +166,7 @@ class FourierGaussianModel(TensorDictModuleBase):
             self.out_mean.copy_(y.mean(0))
             self.out_std.copy_(_scale(y))
         zs, ys = self._standardise(z, y)
+        self._track_range(td)
         stats = {}
         if optimize and len(zs) > 1:
             stats.update(self._optimize(zs, ys, iterations, lr, max_points))
@@ -208,6 +212,7 @@ class FourierGaussianModel(TensorDictModuleBase):
         """Add transitions with exact rank-one Cholesky updates (O(D M^2) per sample)."""
         z, y = self._data(td)
         zs, ys = self._standardise(z, y)
+        self._track_range(td, extend=True)
         phi = self.features(zs)
         chol = self.chol
         for k in range(len(phi)):
@@ -217,6 +222,19 @@ class FourierGaussianModel(TensorDictModuleBase):
         self.yy.add_((ys * ys).sum(0))
         self.count.add_(len(zs))
         self._cache = None
+
+    def _track_range(self, td: TensorDictBase, extend: bool = False) -> None:
+        states = torch.cat(
+            [
+                td.get(self.state_key).to(self.dtype).reshape(-1, self.state_dim),
+                td.get(self.next_state_key).to(self.dtype).reshape(-1, self.state_dim),
+            ]
+        )
+        lo, hi = states.min(0).values, states.max(0).values
+        if extend and torch.isfinite(self.state_min).all():
+            lo, hi = torch.minimum(lo, self.state_min), torch.maximum(hi, self.state_max)
+        self.state_min.copy_(lo)
+        self.state_max.copy_(hi)
 
     def log_marginal_likelihood(self) -> torch.Tensor:
         """Exact log p(Y) per output from the stored statistics, standardised units: [D]."""

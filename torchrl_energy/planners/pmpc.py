@@ -9,7 +9,8 @@ future step. It writes ``action[..., 6]`` = the first force (the velocity part, 
 Uncertainty: ``"particles"`` rolls every candidate out under P posterior weight samples (drawn
 once per call and shared by all candidates: common random numbers), the aleatoric noise entering
 the cost in closed form; ``"moments"`` chains the exact moment matching (mean and covariance;
-the cost expectation is then exact per step). A risk term adds ``risk`` x the std of the total
+the cost expectation is then exact per step). Imagined particle states are kept inside the
+range of states in the model's data (a chained delta model drifts where it has no data). A risk term adds ``risk`` x the std of the total
 cost across particles (particles only).
 
 Methods: ``"cem"`` samples candidate sequences from a Gaussian in force units, clipped to the
@@ -33,6 +34,7 @@ starts cold every step.
 from __future__ import annotations
 
 import math
+import time
 
 import torch
 from tensordict import TensorDictBase
@@ -66,6 +68,8 @@ class PMPC(TensorDictModuleBase):
         gradient_steps, learning_rate: gradient settings (Adam, lr in N). Few steps suffice in
             closed loop, where each plan starts from the previous one.
         risk: beta of mean + beta * std over particles.
+        max_force_change: most F* may change per control step, N (None: unlimited); plans stay
+            within this rate of the force applied last.
         initial_force: the safe force before any plan exists, N.
         reference_prior: mass used where the episode has no reference yet (e.g. the previous
             trial's final estimate); None = fall back to the safe force there.
@@ -89,10 +93,11 @@ class PMPC(TensorDictModuleBase):
         iterations: int = 4,
         init_std: float = 3.0,
         min_std: float = 0.2,
-        knots: int | None = 3,
+        knots: int | None = 1,
         gradient_steps: int = 4,
         learning_rate: float = 1.0,
         risk: float = 0.0,
+        max_force_change: float | None = 2.0,
         initial_force: float | None = None,
         reference_prior: float | None = None,
         seed: int = 0,
@@ -134,6 +139,11 @@ class PMPC(TensorDictModuleBase):
         self.initial_force = 0.5 * (f_min + f_max) if initial_force is None else initial_force
         self.initial_force = min(max(self.initial_force, self.f_min), self.f_max)
         self.reference_prior = reference_prior
+        if max_force_change is not None and not max_force_change > 0:
+            raise ValueError(
+                f"planner.max_force_change must be > 0 N or None, got {max_force_change}"
+            )
+        self.max_force_change = max_force_change
         self.generator = torch.Generator().manual_seed(seed)
         self.dtype = dtype
         self.state_key, self.reference_key, self.time_key = state_key, reference_key, time_key
@@ -141,12 +151,14 @@ class PMPC(TensorDictModuleBase):
         self.plan_key, self.has_plan_key = ("planner", "plan"), ("planner", "has_plan")
         self.fallback_key, self.cost_key = ("planner", "fallback"), ("planner", "expected_cost")
         self.warm_key = ("planner", "warm")  # this step's plan started from the previous one
+        self.latency_key = ("planner", "latency")
         self.in_keys = [state_key, reference_key, time_key, action_key]
         self.out_keys = [
             action_key,
             self.fallback_key,
             self.cost_key,
             self.warm_key,
+            self.latency_key,
             self.plan_key,
             self.has_plan_key,
         ]
@@ -224,6 +236,8 @@ class PMPC(TensorDictModuleBase):
             "out_mean": model.out_mean,
             "c": c_vec,
             "ale_cost": ((c_vec**2) * ale).sum(-1),  # [*B]
+            "lo": model.state_min,
+            "hi": model.state_max,
         }
         return {k: v.to(dtype).contiguous() for k, v in prep.items()}
 
@@ -242,6 +256,9 @@ class PMPC(TensorDictModuleBase):
             proj = x @ prep["wx"] + prep["proj_v"][..., h, :].unsqueeze(-2) + proj_f[..., h, :]
             feat = torch.cat([torch.cos(proj), torch.sin(proj)], -1).reshape(p, -1, out.shape[1])
             x = x + prep["out_mean"] + torch.bmm(feat, out).reshape(x.shape)
+            # imagined states stay inside the range seen in the data: a delta model chained over
+            # the horizon otherwise drifts where it has no data and its costs are meaningless
+            x = torch.maximum(torch.minimum(x, prep["hi"]), prep["lo"])
             e = (x * c).sum(-1)
             total = total + e * e
         total = (total + self.horizon * prep["ale_cost"].unsqueeze(-1)) / s2
@@ -259,7 +276,7 @@ class PMPC(TensorDictModuleBase):
 
     def _cem(self, mean: torch.Tensor, ctx: dict):
         std = torch.full_like(mean, self.init_std)
-        lo, hi = self.f_min, self.f_max
+        lo, hi = ctx["knot_lo"], ctx["knot_hi"]
         best_cost = torch.full(mean.shape[:-1], float("inf"), dtype=mean.dtype)
         best = mean.clone()
         for _ in range(self.iterations):
@@ -267,8 +284,10 @@ class PMPC(TensorDictModuleBase):
                 *mean.shape[:-1], self.candidates, self.knots,
                 generator=self.generator, dtype=mean.dtype,
             )  # fmt: skip
-            cand = (mean.unsqueeze(-2) + std.unsqueeze(-2) * noise).clamp(lo, hi)
-            cand[..., 0, :] = mean.clamp(lo, hi)  # the current mean stays a candidate
+            cand = torch.clamp(
+                mean.unsqueeze(-2) + std.unsqueeze(-2) * noise, lo.unsqueeze(-2), hi.unsqueeze(-2)
+            )
+            cand[..., 0, :] = torch.clamp(mean, lo, hi)  # the current mean stays a candidate
             costs = self._evaluate(cand, ctx)
             costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
             top = costs.topk(self.elites, dim=-1, largest=False)
@@ -283,22 +302,23 @@ class PMPC(TensorDictModuleBase):
         return best, best_cost
 
     def _gradient(self, mean: torch.Tensor, ctx: dict):
-        lo, hi = self.f_min, self.f_max
+        lo, hi = ctx["knot_lo"], ctx["knot_hi"]
         with torch.enable_grad():
-            knots = mean.detach().clamp(lo, hi).clone().requires_grad_(True)
+            knots = torch.clamp(mean.detach(), lo, hi).clone().requires_grad_(True)
             opt = torch.optim.Adam([knots], lr=self.learning_rate)
             for _ in range(self.gradient_steps):
                 opt.zero_grad()
                 self._evaluate(knots.unsqueeze(-2), ctx).sum().backward()
                 opt.step()
                 with torch.no_grad():
-                    knots.clamp_(lo, hi)
+                    knots.copy_(torch.clamp(knots, lo, hi))
         with torch.no_grad():
             final = self._evaluate(knots.detach().unsqueeze(-2), ctx).squeeze(-1)
         return knots.detach(), final
 
     # --- policy ---
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        started = time.perf_counter()
         dtype = self.model.dtype
         x0 = tensordict.get(self.state_key)
         batch = x0.shape[:-1]
@@ -325,14 +345,26 @@ class PMPC(TensorDictModuleBase):
         ctx = {"x0": x0, "m_ref": m_ref, "velocity": velocity}
         if weights is not None:
             ctx["prep"] = self._prepare(x0, m_ref, velocity, weights)
+        # bounds per horizon step: the force bounds, narrowed by the rate limit around the force
+        # applied last (a grasp released abruptly is lost before any model can react)
+        last = torch.where(
+            has_prev.squeeze(-1), prev[..., 0], torch.full_like(safe, self.initial_force)
+        )
+        lo_h = torch.full_like(start, self.f_min)
+        hi_h = torch.full_like(start, self.f_max)
+        if self.max_force_change is not None:
+            reach = self.max_force_change * torch.arange(1, self.horizon + 1, dtype=dtype)
+            lo_h = torch.maximum(lo_h, last.unsqueeze(-1) - reach)
+            hi_h = torch.minimum(hi_h, last.unsqueeze(-1) + reach)
+        ctx["knot_lo"], ctx["knot_hi"] = lo_h[..., self.knot_index], hi_h[..., self.knot_index]
         knots0 = start[..., self.knot_index]
         optimise = self._cem if self.method == "cem" else self._gradient
         with torch.no_grad():
             knots, cost = optimise(knots0.to(dtype), ctx)
         plan = knots @ self.interp.to(knots.dtype)
         bad = ~torch.isfinite(plan).all(-1) | ~torch.isfinite(cost) | no_ref
-        plan = torch.where(bad.unsqueeze(-1), start, plan).clamp(self.f_min, self.f_max)
-        force = torch.where(bad, safe, plan[..., 0]).clamp(self.f_min, self.f_max)
+        plan = torch.clamp(torch.where(bad.unsqueeze(-1), start, plan), lo_h, hi_h)
+        force = torch.clamp(torch.where(bad, safe, plan[..., 0]), lo_h[..., 0], hi_h[..., 0])
         action = tensordict.get(self.action_key, None)
         if action is None:
             action = torch.zeros(*batch, 7, dtype=x0.dtype)
@@ -341,6 +373,8 @@ class PMPC(TensorDictModuleBase):
         tensordict.set(self.action_key, action)
         tensordict.set(self.fallback_key, bad.unsqueeze(-1))
         tensordict.set(self.warm_key, has_prev.clone())
+        elapsed = torch.full((*batch, 1), time.perf_counter() - started, dtype=torch.float32)
+        tensordict.set(self.latency_key, elapsed)  # s, this call
         tensordict.set(
             self.cost_key, torch.where(bad, torch.zeros_like(cost), cost).unsqueeze(-1).to(x0.dtype)
         )

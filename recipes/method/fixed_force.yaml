@@ -1,0 +1,3 @@
+# Baseline: a constant grasp force (no learning).
+name: fixed_force
+fixed_force: 5.0

@@ -1,0 +1,12 @@
+# pMPC by Adam on the force knots through the particle rollouts (warm-started each step).
+method: gradient
+uncertainty: particles
+horizon: 10
+particles: 8
+knots: 1                # a constant force over the horizon (3: linear through 3 knots)
+gradient_steps: 4
+learning_rate: 1.0
+risk: 0.0
+max_force_change: 2.0   # N per step: a grasp released abruptly is lost before the model can react
+force_min: 0.5
+force_max: 15.0

@@ -1,0 +1,6 @@
+# 100 g cuboid, y_rotate motion, 25 s target grasp duration.
+name: yrotate_100g
+mass: 0.1
+motion: y_rotate
+duration: 25.0
+control_period: 0.1

@@ -1,0 +1,6 @@
+# 500 g cuboid, z_lift motion, 25 s target grasp duration.
+name: zlift_500g
+mass: 0.5
+motion: z_lift
+duration: 25.0
+control_period: 0.1

@@ -1,0 +1,26 @@
+# torchrl-energy train: learn grasp-force control from scratch (the paper's iterative MBRL).
+# Select groups and override fields on the command line, e.g.
+#   torchrl-energy train task=yrotate_500g method=energy_tactile planner=gradient seed=3 loop.trials=15
+defaults:
+  - env: sim
+  - task: zlift_900g
+  - method: energy_tactile
+  - model: fourier
+  - planner: cem
+  - _self_
+
+seed: 0
+out_dir: runs
+run_name: null     # default: <task>_<method>_seed<seed>
+resume: null       # a run directory to continue
+loop:
+  trials: 10
+  random_trials: 1
+  random_force_min: 2.0
+  random_force_max: 12.0
+  random_hold: 1.0
+  success_trials: 3
+log:
+  rerun: true
+  plots: true
+  progress: true

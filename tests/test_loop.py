@@ -1,0 +1,140 @@
+"""Learning loop: recipe validation, a tiny end-to-end run, kill-and-resume equivalence."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+
+from torchrl_energy.config import ConfigError, load_config
+from torchrl_energy.loop import CheckpointError, LearningRun, train
+
+TINY = [
+    "task.duration=2.0",
+    "loop.trials=3",
+    "loop.random_trials=1",
+    "model.num_features=32",
+    "model.iterations=10",
+    "planner.candidates=16",
+    "planner.iterations=2",
+    "log.rerun=false",
+]
+TIMING = ("collect_s", "fit_s", "planner_latency_ms_p50")
+
+
+def rows(path: Path) -> list[dict]:
+    out = []
+    for line in (path / "metrics.jsonl").read_text().splitlines():
+        r = json.loads(line)
+        out.append({k: v for k, v in r.items() if k not in TIMING})
+    return out
+
+
+@pytest.mark.parametrize(
+    "override, field",
+    [
+        ("planner.horizon=abc", "planner.horizon"),
+        ("task.mass=-1", "task.mass"),
+        ("method.name=magic", "method.name"),
+        ("planner.knots=50", "planner.knots"),
+        ("loop.random_trials=11", "loop.random_trials"),
+    ],
+)
+def test_bad_fields_fail_at_start_naming_the_field(override, field):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+        load_config([override])
+
+
+def test_unknown_field_and_unknown_recipe_are_rejected():
+    with pytest.raises(ConfigError, match="planner.foo"):
+        load_config(["planner.foo=1"])
+    with pytest.raises(ConfigError, match="task/nope"):
+        load_config(["task=nope"])
+
+
+def test_every_task_recipe_composes():
+    for mass in (100, 500, 900):
+        for motion in ("zlift", "xzcircle", "yrotate"):
+            cfg = load_config([f"task={motion}_{mass}g"])
+            assert cfg.task.mass == pytest.approx(mass / 1000)
+
+
+def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
+    cfg = load_config(TINY + [f"out_dir={tmp_path}", "run_name=tiny", "log.rerun=true"])
+    metrics = train(cfg, echo=lambda *a: None)
+    run = tmp_path / "tiny"
+    assert len(metrics) == 3 and metrics[0]["policy"] == "random"
+    assert metrics[1]["policy"] == "learned" and metrics[1]["model_points"] > 0
+    for name in ("config.yaml", "metrics.jsonl", "checkpoint.pt", "learning.png", "recording.rrd"):
+        assert (run / name).exists(), name
+    assert len(rows(run)) == 3
+    for r in metrics:
+        assert 0 < r["grasp_duration"] <= 2.0 + 1e-6
+        assert 0.5 <= r["mean_force"] <= 15.0
+    assert metrics[-1]["interaction_time"] == pytest.approx(sum(r["duration"] for r in metrics))
+
+
+def test_resume_continues_where_the_checkpoint_left_off(tmp_path):
+    base = TINY + [f"out_dir={tmp_path}"]
+    full = train(load_config(base + ["run_name=full"]), echo=lambda *a: None)
+    # stop after two trials, then resume in a fresh process-like object
+    cfg = load_config(base + ["run_name=part"])
+    run = LearningRun(cfg, echo=lambda *a: None)
+    run.run_trial()
+    run.checkpoint()
+    run.run_trial()
+    run.checkpoint()
+    cfg.resume = str(tmp_path / "part")
+    resumed = train(cfg, echo=lambda *a: None)
+
+    def strip(metrics):
+        return [{k: v for k, v in r.items() if k not in TIMING} for r in metrics]
+
+    assert len(resumed) == 3
+    assert strip(resumed) == strip(full)
+
+
+def test_corrupt_or_foreign_checkpoint_gives_a_clear_error(tmp_path):
+    cfg = load_config(TINY + [f"out_dir={tmp_path}", "run_name=c"])
+    (tmp_path / "c").mkdir()
+    (tmp_path / "c" / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    with pytest.raises(CheckpointError, match="unreadable"):
+        LearningRun(cfg).restore()
+    torch.save({"version": 999}, tmp_path / "c" / "checkpoint.pt")
+    with pytest.raises(CheckpointError, match="version"):
+        LearningRun(cfg).restore()
+    run = LearningRun(cfg)
+    run.checkpoint()
+    other = load_config(TINY + [f"out_dir={tmp_path}", "run_name=c", "seed=5"])
+    with pytest.raises(CheckpointError, match="another configuration"):
+        LearningRun(other).restore()
+
+
+def test_sigkill_mid_trial_resumes_to_the_same_trials(tmp_path):
+    cli = [sys.executable, "-m", "torchrl_energy.cli", "train", *TINY, f"out_dir={tmp_path}"]
+    env = dict(os.environ, MUJOCO_GL="disable")
+    subprocess.run(cli + ["run_name=ref"], check=True, env=env, capture_output=True)
+    proc = subprocess.Popen(cli + ["run_name=kill"], env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)  # fmt: skip
+    ckpt = tmp_path / "kill" / "checkpoint.pt"
+    deadline = time.time() + 120
+    while time.time() < deadline and not ckpt.exists():
+        time.sleep(0.05)
+    time.sleep(0.3)  # into the next trial
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    assert ckpt.exists()
+    done = len(rows(tmp_path / "kill"))
+    assert done < 3, "the run finished before it could be killed; make the trials longer"
+    subprocess.run(
+        [sys.executable, "-m", "torchrl_energy.cli", "train", f"resume={tmp_path / 'kill'}"],
+        check=True, env=env, capture_output=True,
+    )  # fmt: skip
+    assert rows(tmp_path / "kill") == rows(tmp_path / "ref")

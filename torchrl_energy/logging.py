@@ -1,0 +1,128 @@
+"""Run logging with rerun: a torchrl ``Logger`` and the per-trial recording of a learning run.
+
+``RunRecorder`` writes one ``.rrd`` per run. Timeline ``interaction`` (s of simulated or real
+interaction across trials): per control step the grasp force F*, the mass estimate m~ (valid steps)
+and the running reference, the sums of applied and retained power, the slip; in 3D the fingertip
+contact points with force arrows and the object position. Timeline ``trial``: the per-trial
+metrics. Open it with ``rerun recording.rrd``.
+
+``RerunLogger`` is the same backend behind torchrl's ``Logger`` interface (scalars, histograms,
+hyperparameters; videos as image sequences), for users who plug it into their own trainers.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+from tensordict import TensorDictBase
+from torchrl.record.loggers import Logger
+
+__all__ = ["RerunLogger", "RunRecorder", "progress_line"]
+
+
+def _rr():
+    import rerun as rr
+
+    return rr
+
+
+class RunRecorder:
+    """Streams the trials of a learning run into a rerun recording (see the module docstring)."""
+
+    def __init__(self, path: str | Path, resume: bool = False):
+        rr = _rr()
+        self.path = Path(path)
+        if resume and self.path.exists():
+            # rerun appends nothing to a finished file: keep the old one beside the new
+            self.path.rename(self.path.with_suffix(f".before_resume{self.path.suffix}"))
+        self.rec = rr.RecordingStream("torchrl-energy")
+        self.rec.save(str(self.path))
+
+    def log_trial(self, traj: TensorDictBase, row: dict, t0: float) -> None:
+        rr, rec = _rr(), self.rec
+        nxt = traj["next"]
+        force = traj["action"][:, 6].numpy()
+        mass = nxt["energy", "mass"].squeeze(-1).numpy()
+        valid = nxt["energy", "valid"].squeeze(-1).numpy()
+        ref = nxt["energy", "mass_reference"].squeeze(-1).numpy()
+        pa = nxt["energy", "applied_power"].sum(-1).numpy()
+        pr = nxt["energy", "retained_power"].sum(-1).numpy()
+        slip = nxt["privileged", "slip"].squeeze(-1).numpy()
+        contacts = nxt["tactile", "position"][:, -1].numpy()
+        forces = nxt["tactile", "force"][:, -1].numpy()
+        obj = nxt["privileged", "object_position"].numpy()
+        times = t0 + nxt["tactile", "time"][:, -1].numpy()
+        for i, t in enumerate(times):
+            rec.set_time("interaction", duration=float(t))
+            rec.log("control/grasp_force_N", rr.Scalars([float(force[i])]))
+            if valid[i]:
+                rec.log("energy/mass_estimate_kg", rr.Scalars([float(mass[i])]))
+            rec.log("energy/mass_reference_kg", rr.Scalars([float(ref[i])]))
+            rec.log("energy/applied_power_J", rr.Scalars([float(pa[i])]))
+            rec.log("energy/retained_power_J_per_kg", rr.Scalars([float(pr[i])]))
+            rec.log("truth/slip_mm", rr.Scalars([float(slip[i])]))
+            rec.log("scene/contacts", rr.Points3D(contacts[i], radii=0.003))
+            rec.log("scene/forces", rr.Arrows3D(origins=contacts[i], vectors=0.005 * forces[i]))
+            rec.log("scene/object", rr.Points3D([obj[i]], radii=0.01))
+        rec.set_time("trial", sequence=int(row["trial"]))
+        for key in ("grasp_duration", "mean_force", "max_slip_mm", "mass_estimate_final"):
+            if row.get(key) is not None:
+                rec.log(f"trials/{key}", rr.Scalars([float(row[key])]))
+
+    def close(self) -> None:
+        self.rec.flush()
+
+
+def progress_line(row: dict, cfg) -> str:
+    """One line per trial: what a user watches while the run learns."""
+    bar_len = 20
+    frac = min(1.0, row["grasp_duration"] / cfg.task.duration)
+    bar = "#" * int(round(frac * bar_len)) + "." * (bar_len - int(round(frac * bar_len)))
+    mass = row["mass_estimate_final"]
+    return (
+        f"trial {row['trial'] + 1:>3}/{cfg.loop.trials} [{bar}] held {row['grasp_duration']:5.1f}"
+        f" s  F* {row['mean_force']:5.2f} N  m~ {mass:5.3f} kg (true {row['true_mass']:g})  slip "
+        f"{row['max_slip_mm']:5.1f} mm  interaction {row['interaction_time']:6.1f} s  "
+        f"({row['policy']}, {row['collect_s'] + row['fit_s']:.1f} s wall)"
+    )
+
+
+class RerunLogger(Logger):
+    """torchrl ``Logger`` writing to a rerun recording (``<log_dir>/<exp_name>.rrd``)."""
+
+    def __init__(self, exp_name: str, log_dir: str = "runs", **kwargs):
+        self._path = Path(log_dir) / f"{exp_name}.rrd"
+        self._path.parent.mkdir(parents=True, exist_ok=True)
+        super().__init__(exp_name=exp_name, log_dir=log_dir)
+
+    def _create_experiment(self):
+        rec = _rr().RecordingStream(f"torchrl-energy/{self.exp_name}")
+        rec.save(str(self._path))
+        return rec
+
+    def log_scalar(self, name: str, value: float, step: int | None = None) -> None:
+        if step is not None:
+            self.experiment.set_time("step", sequence=int(step))
+        self.experiment.log(name, _rr().Scalars([float(value)]))
+
+    def log_video(self, name: str, video: torch.Tensor, step: int | None = None, **kwargs):
+        """``video`` [T, C, H, W] uint8 frames, logged as an image per frame."""
+        frames = video.detach().cpu().numpy()
+        for i, frame in enumerate(frames):
+            self.experiment.set_time("frame", sequence=(step or 0) * len(frames) + i)
+            self.experiment.log(name, _rr().Image(np.moveaxis(frame, 0, -1)))
+
+    def log_hparams(self, cfg) -> None:
+        items = cfg.items() if hasattr(cfg, "items") else vars(cfg).items()
+        text = "\n".join(f"{k}: {v}" for k, v in items)
+        self.experiment.log("hparams", _rr().TextDocument(text), static=True)
+
+    def log_histogram(self, name: str, data, **kwargs) -> None:
+        values = np.asarray(torch.as_tensor(data).detach().cpu()).ravel()
+        counts, _ = np.histogram(values, bins=kwargs.get("bins", 30))
+        self.experiment.log(name, _rr().BarChart(counts))
+
+    def __repr__(self) -> str:
+        return f"RerunLogger(exp_name={self.exp_name}, path={self._path})"

@@ -1,0 +1,365 @@
+"""Iterative model-based RL for grasp force (the paper's online learning pipeline).
+
+A trial is one episode (up to the task's 25 s at 10 Hz), collected by a
+``torchrl.collectors.Collector`` with one trajectory per batch. The first ``loop.random_trials``
+explore with piecewise-constant random forces; afterwards the policy is the nominal motion plus
+pMPC on the learned model. After every trial the transitions join a ``TensorDictReplayBuffer``,
+the model is refit on all of them (hyperparameters by marginal likelihood), the planner's mass
+prior becomes the trial's final mass estimate, and a checkpoint is written. The loop stops at the
+trial budget or once ``loop.success_trials`` consecutive trials hold for the target duration.
+
+Everything a trial does is a function of (seed, trial index, data so far): env seed, exploration
+seed and planner noise are reseeded per trial, so a run resumed from its last checkpoint produces
+the same next trials as one that was never interrupted.
+
+Outputs in ``<out_dir>/<run_name>/``: ``config.yaml``, ``metrics.jsonl`` (one line per trial),
+``checkpoint.pt``, ``recording.rrd`` (rerun) and ``learning.png``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import os
+import statistics
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDictBase
+from tensordict.nn import TensorDictSequential
+from torchrl.collectors import Collector
+from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
+from torchrl.envs import Compose, EnvBase, TransformedEnv
+
+from torchrl_energy.baselines import FeedbackCtrl, FixedForce, RandomForce
+from torchrl_energy.config import LEARNING_METHODS, ConfigError, TrainConfig
+from torchrl_energy.models import FourierGaussianModel
+from torchrl_energy.motion import MotionPolicy, NominalMotion
+from torchrl_energy.planners import PMPC
+from torchrl_energy.transforms import EnergyAbstraction, EnergyObserved, MassFluctuationCost
+
+__all__ = ["CheckpointError", "LearningRun", "make_base_env", "train"]
+
+CHECKPOINT_VERSION = 1
+_KEEP = [
+    ("energy", "state"),
+    "action",
+    ("next", "energy", "state"),
+    ("next", "energy", "valid"),
+]
+
+
+class CheckpointError(RuntimeError):
+    """A checkpoint is unreadable or belongs to another configuration."""
+
+
+def make_base_env(cfg: TrainConfig, seed: int) -> EnvBase:
+    """Build the env from ``env.factory`` ('module:function'), by name: this package never
+    imports an env implementation."""
+    module, _, func = cfg.env.factory.partition(":")
+    try:
+        factory = getattr(importlib.import_module(module), func)
+    except (ImportError, AttributeError) as e:
+        raise ConfigError(f"config field 'env.factory': cannot load {cfg.env.factory!r}: {e}")
+    kwargs = dict(cfg.env.kwargs)
+    kwargs.setdefault("sensor", cfg.env.sensor)  # a preset name the env resolves
+    return factory(
+        mass=cfg.task.mass,
+        motion=NominalMotion(cfg.task.motion),
+        duration=cfg.task.duration,
+        seed=seed,
+        **kwargs,
+    )
+
+
+class LearningRun:
+    """One learning run: build, run trials, checkpoint, resume (see the module docstring)."""
+
+    def __init__(self, cfg: TrainConfig, echo=print):
+        # one thread: reductions run in a fixed order, so runs (and resumed runs) are repeatable,
+        # and parallel runs of a sweep do not oversubscribe the cores
+        torch.set_num_threads(1)
+        torch.manual_seed(cfg.seed)
+        self.cfg = cfg
+        self.echo = echo
+        self.dir = Path(cfg.resume) if cfg.resume else Path(cfg.out_dir) / cfg.run_name
+        self.dir.mkdir(parents=True, exist_ok=True)
+        self.motion = NominalMotion(cfg.task.motion)
+        self.learning = cfg.method.name in LEARNING_METHODS
+        m = cfg.method
+        self.cost = MassFluctuationCost(
+            energy_scale=m.energy_scale, effort_weight=m.effort_weight, force_scale=m.force_scale
+        )
+        self.model = FourierGaussianModel(num_features=cfg.model.num_features, seed=cfg.seed)
+        p = cfg.planner
+        self.planner = PMPC(
+            self.model, self.cost, self.motion, method=p.method, uncertainty=p.uncertainty,
+            horizon=p.horizon, control_period=cfg.task.control_period,
+            force_bounds=(p.force_min, p.force_max), particles=p.particles,
+            candidates=p.candidates, elites=p.elites, iterations=p.iterations, knots=p.knots,
+            gradient_steps=p.gradient_steps, learning_rate=p.learning_rate, risk=p.risk,
+            max_force_change=p.max_force_change,
+            initial_force=0.5 * (cfg.loop.random_force_min + cfg.loop.random_force_max),
+            seed=cfg.seed,
+        )  # fmt: skip
+        transform = EnergyObserved() if m.name == "energy_observed" else EnergyAbstraction()
+        self.env = TransformedEnv(
+            make_base_env(cfg, seed=cfg.seed),
+            Compose(transform, self.cost, self.planner.primer()),
+        )
+        self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000))
+        self.metrics: list[dict] = []
+        self.trial = 0
+        self.interaction = 0.0
+        self.recorder = None
+
+    # --- policies ---
+    def _policy(self, trial: int):
+        cfg = self.cfg
+        base = MotionPolicy(self.motion, cfg.task.control_period)
+        name = cfg.method.name
+        if name == "fixed_force":
+            return TensorDictSequential(base, FixedForce(cfg.method.fixed_force))
+        if name == "feedback_ctrl":
+            return TensorDictSequential(
+                base,
+                FeedbackCtrl(
+                    cfg.method.base_force,
+                    cfg.method.gain,
+                    min_force=cfg.planner.force_min,
+                    max_force=cfg.planner.force_max,
+                ),
+            )
+        if trial < cfg.loop.random_trials or len(self.buffer) == 0:
+            lp = cfg.loop
+            return TensorDictSequential(
+                base,
+                RandomForce(
+                    lp.random_force_min,
+                    lp.random_force_max,
+                    lp.random_hold,
+                    seed=cfg.seed * 10_007 + trial,
+                ),  # fmt: skip
+            )
+        self.planner.generator.manual_seed(cfg.seed * 7_919 + trial)
+        return TensorDictSequential(base, self.planner)
+
+    # --- one trial ---
+    def run_trial(self) -> dict:
+        cfg, k = self.cfg, self.trial
+        self.env.set_seed(cfg.seed * 1_000_003 + k)
+        steps = int(round(cfg.task.duration / cfg.task.control_period))
+        policy = self._policy(k)
+        t0 = time.perf_counter()
+        collector = Collector(
+            self.env, policy, frames_per_batch=steps, total_frames=-1, trajs_per_batch=1,
+            traj_format="cat", max_frames_per_traj=steps,
+        )  # fmt: skip
+        try:
+            traj = next(iter(collector))
+        finally:
+            collector.shutdown()
+        collect_s = time.perf_counter() - t0
+        fit_stats = {}
+        if self.learning:
+            self.buffer.extend(traj.select(*_KEEP).clone())
+            t1 = time.perf_counter()
+            fit_stats = self.model.fit(
+                _clip_states(self.buffer[:], cfg.model.clip_quantile),
+                iterations=cfg.model.iterations, lr=cfg.model.learning_rate,
+                max_points=cfg.model.max_points,
+            )  # fmt: skip
+            fit_stats["fit_s"] = time.perf_counter() - t1
+            ref = float(traj["next", "energy", "mass_reference"][-1])
+            if ref > 0:
+                self.planner.reference_prior = ref
+        row = self._metrics(traj, k, collect_s, fit_stats)
+        self.metrics.append(row)
+        if self.recorder is not None:
+            self.recorder.log_trial(traj, row, self.interaction - row["duration"])
+        self.trial += 1
+        return row
+
+    def _metrics(self, traj: TensorDictBase, k: int, collect_s: float, fit: dict) -> dict:
+        nxt = traj["next"]
+        duration = float(nxt["privileged", "grasp_duration"][-1])
+        steps = traj.shape[0]
+        self.interaction += steps * self.cfg.task.control_period
+        valid = nxt["energy", "valid"].squeeze(-1)
+        masses = nxt["energy", "mass"].squeeze(-1)[valid]
+        true = float(nxt["privileged", "mass"][0])
+        ref = float(nxt["energy", "mass_reference"][-1])
+        latency = traj.get(("planner", "latency"), None)
+        row = {
+            "trial": k,
+            "policy": "random" if self.learning and k < self.cfg.loop.random_trials else "learned",
+            "grasp_duration": round(duration, 3),
+            "held": not bool(nxt["terminated"].any()),
+            "duration": round(steps * self.cfg.task.control_period, 3),
+            "interaction_time": round(self.interaction, 3),
+            "mass_estimate_mean": round(float(masses.mean()), 4) if len(masses) else None,
+            "mass_estimate_final": round(ref, 4),
+            "true_mass": true,
+            "mass_rel_err": round(abs(ref - true) / true, 4) if ref > 0 else None,
+            "mean_force": round(float(traj["action"][:, 6].mean()), 3),
+            "max_slip_mm": round(float(nxt["privileged", "slip"].max()), 3),
+            "model_nll": round(fit["nll_per_point"], 4) if "nll_per_point" in fit else None,
+            "model_points": fit.get("points"),
+            "planner_latency_ms_p50": (
+                round(float(latency.median()) * 1000, 3) if latency is not None else None
+            ),
+            "collect_s": round(collect_s, 3),
+            "fit_s": round(fit.get("fit_s", 0.0), 3),
+        }
+        return row
+
+    # --- run, checkpoint, resume ---
+    def done(self) -> bool:
+        lp = self.cfg.loop
+        if self.trial >= lp.trials:
+            return True
+        tail = self.metrics[-lp.success_trials :]
+        target = self.cfg.task.duration - 1e-6
+        return len(tail) == lp.success_trials and all(r["grasp_duration"] >= target for r in tail)
+
+    def checkpoint(self) -> None:
+        state = {
+            "version": CHECKPOINT_VERSION,
+            "config": _identity(self.cfg),
+            "trial": self.trial,
+            "interaction": self.interaction,
+            "metrics": self.metrics,
+            "model": self.model.state_dict(),
+            "reference_prior": self.planner.reference_prior,
+            "data": self.buffer[:] if len(self.buffer) else None,
+            "torch_rng": torch.get_rng_state(),
+        }
+        tmp = self.dir / "checkpoint.pt.tmp"
+        torch.save(state, tmp)
+        os.replace(tmp, self.dir / "checkpoint.pt")  # atomic: a kill never leaves half a file
+
+    def restore(self) -> bool:
+        path = self.dir / "checkpoint.pt"
+        if not path.exists():
+            return False
+        try:
+            state = torch.load(path, weights_only=False)
+        except Exception as e:  # noqa: BLE001 - any unpickling failure is a corrupt file
+            raise CheckpointError(
+                f"checkpoint {path} is unreadable ({type(e).__name__}: {e}); delete it to start "
+                "the run over, or resume another run directory"
+            ) from None
+        version = state.get("version") if isinstance(state, dict) else None
+        if version != CHECKPOINT_VERSION:
+            raise CheckpointError(
+                f"checkpoint {path} has version {version}, this code reads version "
+                f"{CHECKPOINT_VERSION}: resume it with the release that wrote it, or start over"
+            )
+        if state["config"] != _identity(self.cfg):
+            diff = {
+                k: (state["config"].get(k), v)
+                for k, v in _identity(self.cfg).items()
+                if state["config"].get(k) != v
+            }
+            raise CheckpointError(
+                f"checkpoint {path} was written by another configuration (saved, now): {diff}; "
+                "resume with the same task, method, model, planner, loop and seed"
+            )
+        self.trial, self.interaction = state["trial"], state["interaction"]
+        self.metrics = state["metrics"]
+        self.model.load_state_dict(state["model"])
+        self.planner.reference_prior = state["reference_prior"]
+        if state["data"] is not None:
+            self.buffer.extend(state["data"])
+        torch.set_rng_state(state["torch_rng"])
+        return True
+
+    def run(self) -> list[dict]:
+        from torchrl_energy.logging import RunRecorder, progress_line
+        from torchrl_energy.plots import plot_learning
+
+        resumed = self.restore()
+        _write_config(self.cfg, self.dir)
+        if self.cfg.log.rerun:
+            self.recorder = RunRecorder(self.dir / "recording.rrd", resume=resumed)
+        if resumed:
+            self.echo(f"resumed {self.dir} at trial {self.trial}")
+        # metrics.jsonl always matches the checkpoint (a killed trial left no line)
+        with open(self.dir / "metrics.jsonl", "w") as fh:
+            for row in self.metrics:
+                fh.write(json.dumps(row) + "\n")
+        start = time.perf_counter()
+        while not self.done():
+            row = self.run_trial()
+            with open(self.dir / "metrics.jsonl", "a") as fh:
+                fh.write(json.dumps(row) + "\n")
+            self.checkpoint()
+            if self.cfg.log.progress:
+                self.echo(progress_line(row, self.cfg))
+            if self.cfg.log.plots:
+                plot_learning([self.metrics], self.dir / "learning.png", self.cfg.task.duration,
+                              title=self.cfg.run_name)  # fmt: skip
+        if self.recorder is not None:
+            self.recorder.close()
+        wall = time.perf_counter() - start
+        self.echo(
+            f"{self.trial} trials, {self.interaction:.1f} s of interaction, {wall:.1f} s wall"
+        )
+        return self.metrics
+
+
+def _clip_states(data: TensorDictBase, q: float) -> TensorDictBase:
+    """Winsorise the energy states (and next states) per dimension to the [q, 1 - q] quantiles.
+
+    A lost grasp produces a few transitions whose powers are 10-100x the usual ones; left as they
+    are they dominate the standardisation and the Gaussian likelihood, and the model fits neither
+    them nor the rest. Clipped, they stay the largest values (the planner still sees that the
+    force before a drop was costly) without wrecking the fit."""
+    if q <= 0:
+        return data
+    data = data.clone()
+    both = torch.cat([data["energy", "state"], data["next", "energy", "state"]])
+    lo = torch.quantile(both.double(), q, dim=0).to(both.dtype)
+    hi = torch.quantile(both.double(), 1 - q, dim=0).to(both.dtype)
+    for key in (("energy", "state"), ("next", "energy", "state")):
+        data[key] = torch.maximum(torch.minimum(data[key], hi), lo)
+    return data
+
+
+def _identity(cfg: TrainConfig) -> dict:
+    """The parts of the configuration a checkpoint must match to be resumed."""
+    d = dataclasses.asdict(cfg)
+    return {k: d[k] for k in ("env", "task", "method", "model", "planner", "loop", "seed")}
+
+
+def _write_config(cfg: TrainConfig, path: Path) -> None:
+    from omegaconf import OmegaConf
+
+    OmegaConf.save(OmegaConf.structured(cfg), path / "config.yaml")
+
+
+def train(cfg: TrainConfig, echo=print) -> list[dict]:
+    """Run (or resume) a learning run; returns the per-trial metrics."""
+    return LearningRun(cfg, echo=echo).run()
+
+
+def summarize(metrics: list[dict], target: float) -> dict:
+    """Headline numbers of a run: time to the first full-length grasp, final mass error, force."""
+    first = next(
+        (r["interaction_time"] for r in metrics if r["grasp_duration"] >= target - 1e-6), None
+    )
+    last = metrics[-1] if metrics else {}
+    return {
+        "trials": len(metrics),
+        "time_to_target_s": first,
+        "final_grasp_duration": last.get("grasp_duration"),
+        "final_mass_rel_err": last.get("mass_rel_err"),
+        "final_force": last.get("mean_force"),
+        "median_force_learned": (
+            statistics.median(r["mean_force"] for r in metrics if r["policy"] == "learned")
+            if any(r["policy"] == "learned" for r in metrics)
+            else None
+        ),
+    }
