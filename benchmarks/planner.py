@@ -1,7 +1,7 @@
 """Planner latency and quality: our CEM and gradient pMPC vs torchrl's ``CEMPlanner``, one core.
 
-The model is a ``FourierGaussianModel`` (``--features``, default 128, the recipes' default) fitted on simulated energy
-transitions (0.9 kg, Z-lift, random forces; cached in ``--out``). Each planner is called on the
+The model is a ``FourierGaussianModel`` (``--features``, default 128 as in the recipes) fitted
+on simulated energy transitions (0.9 kg, Z-lift, random forces; cached in ``--out``). Each planner is called on the
 same sequence of real energy states in closed-loop order (ours warm-start from their previous plan),
 horizon 10, mass reference 0.9 kg:
 

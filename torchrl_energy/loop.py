@@ -62,7 +62,9 @@ def make_base_env(cfg: TrainConfig, seed: int) -> EnvBase:
     try:
         factory = getattr(importlib.import_module(module), func)
     except (ImportError, AttributeError) as e:
-        raise ConfigError(f"config field 'env.factory': cannot load {cfg.env.factory!r}: {e}")
+        raise ConfigError(
+            f"config field 'env.factory': cannot load {cfg.env.factory!r}: {e}"
+        ) from None
     kwargs = dict(cfg.env.kwargs)
     kwargs.setdefault("sensor", cfg.env.sensor)  # a preset name the env resolves
     return factory(

@@ -10,8 +10,9 @@ Uncertainty: ``"particles"`` rolls every candidate out under P posterior weight 
 once per call and shared by all candidates: common random numbers), the aleatoric noise entering
 the cost in closed form; ``"moments"`` chains the exact moment matching (mean and covariance;
 the cost expectation is then exact per step). Imagined particle states are kept inside the
-range of states in the model's data (a chained delta model drifts where it has no data). A risk term adds ``risk`` x the std of the total
-cost across particles (particles only).
+range of states in the model's data (a chained delta model drifts where it has no data). A
+risk term adds ``risk`` x the std of the total cost across particles (particles only). The plan
+may change by at most ``max_force_change`` N per step from the force applied last.
 
 Methods: ``"cem"`` samples candidate sequences from a Gaussian in force units, clipped to the
 bounds, keeps the elites, refits mean and std (with a floor ``min_std``), warm-started from the
