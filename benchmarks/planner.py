@@ -1,9 +1,9 @@
 """Planner latency and quality: our CEM and gradient pMPC vs torchrl's ``CEMPlanner``, one core.
 
 The model is a ``FourierGaussianModel`` (``--features``, default 128 as in the recipes) fitted
-on simulated energy transitions (0.9 kg, Z-lift, random forces; cached in ``--out``). Each planner is called on the
-same sequence of real energy states in closed-loop order (ours warm-start from their previous plan),
-horizon 10, mass reference 0.9 kg:
+on simulated energy transitions (0.9 kg, Z-lift, random forces; cached in ``--out``). Each
+planner is called on the same sequence of real energy states in closed-loop order (ours
+warm-start from their previous plan), horizon 10, mass reference 0.9 kg:
 
 * ``cem_p50_ms`` / ``cem_p99_ms``, ``gradient_p50_ms`` / ``gradient_p99_ms``: our latency per step;
 * ``torchrl_cem_p50_ms``: torchrl's ``CEMPlanner`` (64 candidates, 4 iterations, top 8, as ours)
