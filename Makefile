@@ -23,8 +23,10 @@ test: setup
 	$(VENV)/bin/ruff format --check .
 	$(VPY) -m pytest -q
 
+# The main job on the embedded default: learn grasp-force control from scratch in simulation
+# (0.9 kg cuboid, Z-lift, tactile energy + Fourier model + pMPC), a few minutes on one core.
 demo: setup
-	$(VPY) -m envs.shadow_hand.demo
+	$(VENV)/bin/torchrl-energy train run_name=demo loop.trials=8
 
 lint: setup
 	$(VENV)/bin/ruff check --fix .

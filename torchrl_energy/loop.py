@@ -87,6 +87,11 @@ class LearningRun:
         self.cfg = cfg
         self.echo = echo
         self.dir = Path(cfg.resume) if cfg.resume else Path(cfg.out_dir) / cfg.run_name
+        if not cfg.resume and (self.dir / "checkpoint.pt").exists():
+            # a new run under a used name: keep the old one beside it, never overwrite it
+            old = self.dir.with_name(f"{self.dir.name}.{time.strftime('%Y%m%d-%H%M%S')}")
+            self.dir.rename(old)
+            echo(f"moved the previous run {self.dir} to {old}")
         self.dir.mkdir(parents=True, exist_ok=True)
         self.motion = NominalMotion(cfg.task.motion)
         self.learning = cfg.method.name in LEARNING_METHODS
@@ -282,7 +287,7 @@ class LearningRun:
         from torchrl_energy.logging import RunRecorder, progress_line
         from torchrl_energy.plots import plot_learning
 
-        resumed = self.restore()
+        resumed = self.restore() if self.cfg.resume else False
         _write_config(self.cfg, self.dir)
         if self.cfg.log.rerun:
             self.recorder = RunRecorder(self.dir / "recording.rrd", resume=resumed)

@@ -1,0 +1,100 @@
+"""Learning from scratch (the paper's headline): grasp duration vs interaction time.
+
+For 0.9 kg and the three motions, ``--seeds`` learn-from-scratch runs each (energy_tactile,
+default recipes), run in parallel over ``--workers`` processes. Reports per motion the median
+interaction time to the first 25 s grasp (null if a run never got there; the median then counts
+it as infinite), the final mass-estimate error, the final learned force, and the wall time of a
+whole run. Run directories go to ``--out``; ``torchrl-energy plot`` overlays them.
+
+    python benchmarks/learning.py [--quick] [--seeds 3] [--trials 10] [--workers 2]
+
+The last line of output is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+os.environ.setdefault("MUJOCO_GL", "disable")
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+TASKS = {"z_lift": "zlift_900g", "xz_circle": "xzcircle_900g", "y_rotate": "yrotate_900g"}
+
+
+def _run(args: tuple) -> dict:
+    from torchrl_energy.config import load_config
+    from torchrl_energy.loop import summarize, train
+
+    task, seed, trials, out, extra = args
+    cfg = load_config(
+        [f"task={task}", f"seed={seed}", f"loop.trials={trials}", f"out_dir={out}",
+         "log.progress=false", *extra]
+    )  # fmt: skip
+    t0 = time.perf_counter()
+    metrics = train(cfg, echo=lambda *a: None)
+    s = summarize(metrics, cfg.task.duration)
+    s.update(task=task, seed=seed, wall_s=time.perf_counter() - t0, run_dir=f"{out}/{cfg.run_name}")
+    return s
+
+
+def main(argv: list[str] | None = None) -> dict:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="3 seeds, 10 trials")
+    parser.add_argument("--seeds", type=int, default=None)
+    parser.add_argument("--trials", type=int, default=None)
+    parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--out", default="benchmarks/out/learning")
+    parser.add_argument("overrides", nargs="*", help="recipe overrides for every run")
+    args = parser.parse_args(argv)
+    seeds = args.seeds or (3 if args.quick else 5)
+    trials = args.trials or (10 if args.quick else 15)
+    start = time.time()
+    jobs = [(t, s, trials, args.out, args.overrides) for t in TASKS.values() for s in range(seeds)]
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        runs = list(pool.map(_run, jobs))
+    motions = []
+    for motion, task in TASKS.items():
+        rs = [r for r in runs if r["task"] == task]
+        times = [
+            r["time_to_target_s"] if r["time_to_target_s"] is not None else math.inf for r in rs
+        ]
+        med = statistics.median(times)
+        errs = [r["final_mass_rel_err"] for r in rs if r["final_mass_rel_err"] is not None]
+        motions.append(
+            {
+                "mass": 0.9,
+                "motion": motion,
+                "seeds": len(rs),
+                "median_time_to_25s": None if math.isinf(med) else round(med, 1),
+                "reached_25s": sum(t < math.inf for t in times),
+                "final_mass_rel_err": round(statistics.median(errs), 4) if errs else None,
+                "final_force": round(statistics.median(r["final_force"] for r in rs), 2),
+                "median_force_learned": round(
+                    statistics.median(r["median_force_learned"] or 0.0 for r in rs), 2
+                ),
+            }
+        )
+        print(json.dumps(motions[-1]))
+    summary = {
+        "motions": motions,
+        "wall_s_per_run": round(statistics.median(r["wall_s"] for r in runs), 1),
+        "trials": trials,
+        "runs": [
+            {k: r[k] for k in ("task", "seed", "time_to_target_s", "trials", "run_dir")}
+            for r in runs
+        ],
+        "wall_s": round(time.time() - start, 1),
+    }
+    print(json.dumps(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
