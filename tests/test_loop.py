@@ -102,19 +102,26 @@ def test_resume_continues_where_the_checkpoint_left_off(tmp_path):
 
 
 def test_corrupt_or_foreign_checkpoint_gives_a_clear_error(tmp_path):
-    cfg = load_config(TINY + [f"out_dir={tmp_path}", "run_name=c"])
-    (tmp_path / "c").mkdir()
-    (tmp_path / "c" / "checkpoint.pt").write_bytes(b"not a checkpoint")
+    run_dir = tmp_path / "c"
+    cfg = load_config(TINY + [f"out_dir={tmp_path}", "run_name=c", f"resume={run_dir}"])
+    run_dir.mkdir()
+    (run_dir / "checkpoint.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CheckpointError, match="unreadable"):
         LearningRun(cfg).restore()
-    torch.save({"version": 999}, tmp_path / "c" / "checkpoint.pt")
+    torch.save({"version": 999}, run_dir / "checkpoint.pt")
     with pytest.raises(CheckpointError, match="version"):
         LearningRun(cfg).restore()
-    run = LearningRun(cfg)
-    run.checkpoint()
-    other = load_config(TINY + [f"out_dir={tmp_path}", "run_name=c", "seed=5"])
+    LearningRun(cfg).checkpoint()
+    other = load_config(TINY + [f"out_dir={tmp_path}", "run_name=c", "seed=5", f"resume={run_dir}"])
     with pytest.raises(CheckpointError, match="another configuration"):
         LearningRun(other).restore()
+
+
+def test_a_new_run_under_a_used_name_keeps_the_old_one(tmp_path):
+    cfg = load_config(TINY + [f"out_dir={tmp_path}", "run_name=same", "loop.trials=1"])
+    train(cfg, echo=lambda *a: None)
+    train(cfg, echo=lambda *a: None)
+    assert len([p for p in tmp_path.iterdir() if p.name.startswith("same")]) == 2
 
 
 def test_sigkill_mid_trial_resumes_to_the_same_trials(tmp_path):

@@ -4,8 +4,10 @@ A trial is one episode (up to the task's 25 s at 10 Hz), collected by a
 ``torchrl.collectors.Collector`` with one trajectory per batch. The first ``loop.random_trials``
 explore with piecewise-constant random forces; afterwards the policy is the nominal motion plus
 pMPC on the learned model. After every trial the transitions join a ``TensorDictReplayBuffer``,
-the model is refit on all of them (hyperparameters by marginal likelihood), the planner's mass
-prior becomes the trial's final mass estimate, and a checkpoint is written. The loop stops at the
+the model is refit on all of them (hyperparameters by marginal likelihood, energy states
+clipped to their 1-99% quantiles), the planner's mass prior becomes the trial's final mass
+estimate, its starting force the mean force of the last trial that held, and a checkpoint is
+written. The loop stops at the
 trial budget or once ``loop.success_trials`` consecutive trials hold for the target duration.
 
 Everything a trial does is a function of (seed, trial index, data so far): env seed, exploration
@@ -182,6 +184,9 @@ class LearningRun:
             ref = float(traj["next", "energy", "mass_reference"][-1])
             if ref > 0:
                 self.planner.reference_prior = ref
+            if not bool(traj["next", "terminated"].any()):
+                # the next trial starts from the force that held this one, not from scratch
+                self.planner.initial_force = float(traj["action"][:, 6].mean())
         row = self._metrics(traj, k, collect_s, fit_stats)
         self.metrics.append(row)
         if self.recorder is not None:
@@ -240,6 +245,7 @@ class LearningRun:
             "metrics": self.metrics,
             "model": self.model.state_dict(),
             "reference_prior": self.planner.reference_prior,
+            "initial_force": self.planner.initial_force,
             "data": self.buffer[:] if len(self.buffer) else None,
             "torch_rng": torch.get_rng_state(),
         }
@@ -278,6 +284,7 @@ class LearningRun:
         self.metrics = state["metrics"]
         self.model.load_state_dict(state["model"])
         self.planner.reference_prior = state["reference_prior"]
+        self.planner.initial_force = state["initial_force"]
         if state["data"] is not None:
             self.buffer.extend(state["data"])
         torch.set_rng_state(state["torch_rng"])
@@ -314,6 +321,7 @@ class LearningRun:
         self.echo(
             f"{self.trial} trials, {self.interaction:.1f} s of interaction, {wall:.1f} s wall"
         )
+        self.echo(f"outputs in {self.dir}/: metrics.jsonl, learning.png, recording.rrd")
         return self.metrics
 
 
