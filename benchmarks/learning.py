@@ -26,6 +26,8 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 TASKS = {"z_lift": "zlift_900g", "xz_circle": "xzcircle_900g", "y_rotate": "yrotate_900g"}
+if os.environ.get("LEARN_TASKS"):
+    TASKS = {k: v for k, v in TASKS.items() if k in os.environ["LEARN_TASKS"].split(",")}
 
 
 def _run(args: tuple) -> dict:

@@ -60,8 +60,8 @@ class MethodConfig:
     fixed_force: float = 5.0  # N (fixed_force)
     base_force: float = 4.0  # N (feedback_ctrl F0)
     gain: float = 10.0  # N per unit relative mass deviation (feedback_ctrl)
-    energy_scale: float = 0.01  # J (cost)
-    effort_weight: float = 0.05  # cost of (F*/force_scale)^2 per step
+    energy_scale: float = 0.05  # J (cost)
+    effort_weight: float = 1.0  # cost of (F*/force_scale)^2 per step
     force_scale: float = 10.0  # N
 
 
@@ -84,10 +84,11 @@ class PlannerConfig:
     elites: int = 8
     iterations: int = 4
     knots: int = 1
-    gradient_steps: int = 4
+    gradient_steps: int = 3
     learning_rate: float = 1.0
     risk: float = 0.0
     max_force_change: float = 2.0  # N per control step
+    max_force_decrease: float = 0.5  # N per control step: release slowly, squeeze fast
     force_min: float = 0.5
     force_max: float = 15.0
 

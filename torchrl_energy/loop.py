@@ -109,7 +109,7 @@ class LearningRun:
             force_bounds=(p.force_min, p.force_max), particles=p.particles,
             candidates=p.candidates, elites=p.elites, iterations=p.iterations, knots=p.knots,
             gradient_steps=p.gradient_steps, learning_rate=p.learning_rate, risk=p.risk,
-            max_force_change=p.max_force_change,
+            max_force_change=p.max_force_change, max_force_decrease=p.max_force_decrease,
             initial_force=0.5 * (cfg.loop.random_force_min + cfg.loop.random_force_max),
             seed=cfg.seed,
         )  # fmt: skip

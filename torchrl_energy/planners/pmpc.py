@@ -71,6 +71,8 @@ class PMPC(TensorDictModuleBase):
         risk: beta of mean + beta * std over particles.
         max_force_change: most F* may change per control step, N (None: unlimited); plans stay
             within this rate of the force applied last.
+        max_force_decrease: a smaller limit for decreasing F* (release slowly, squeeze fast);
+            None = ``max_force_change``.
         initial_force: the safe force before any plan exists, N.
         reference_prior: mass used where the episode has no reference yet (e.g. the previous
             trial's final estimate); None = fall back to the safe force there.
@@ -95,10 +97,11 @@ class PMPC(TensorDictModuleBase):
         init_std: float = 3.0,
         min_std: float = 0.2,
         knots: int | None = 1,
-        gradient_steps: int = 4,
+        gradient_steps: int = 3,
         learning_rate: float = 1.0,
         risk: float = 0.0,
         max_force_change: float | None = 2.0,
+        max_force_decrease: float | None = None,
         initial_force: float | None = None,
         reference_prior: float | None = None,
         seed: int = 0,
@@ -145,6 +148,7 @@ class PMPC(TensorDictModuleBase):
                 f"planner.max_force_change must be > 0 N or None, got {max_force_change}"
             )
         self.max_force_change = max_force_change
+        self.max_force_decrease = max_force_decrease if max_force_decrease else max_force_change
         self.generator = torch.Generator().manual_seed(seed)
         self.dtype = dtype
         self.state_key, self.reference_key, self.time_key = state_key, reference_key, time_key
@@ -354,9 +358,9 @@ class PMPC(TensorDictModuleBase):
         lo_h = torch.full_like(start, self.f_min)
         hi_h = torch.full_like(start, self.f_max)
         if self.max_force_change is not None:
-            reach = self.max_force_change * torch.arange(1, self.horizon + 1, dtype=dtype)
-            lo_h = torch.maximum(lo_h, last.unsqueeze(-1) - reach)
-            hi_h = torch.minimum(hi_h, last.unsqueeze(-1) + reach)
+            steps = torch.arange(1, self.horizon + 1, dtype=dtype)
+            lo_h = torch.maximum(lo_h, last.unsqueeze(-1) - self.max_force_decrease * steps)
+            hi_h = torch.minimum(hi_h, last.unsqueeze(-1) + self.max_force_change * steps)
         ctx["knot_lo"], ctx["knot_hi"] = lo_h[..., self.knot_index], hi_h[..., self.knot_index]
         knots0 = start[..., self.knot_index]
         optimise = self._cem if self.method == "cem" else self._gradient
