@@ -36,7 +36,7 @@ def _sweep_pair(args: tuple[float, str, tuple[float, ...], float]) -> dict:
     from torchrl_energy.motion import NominalMotion
 
     mass, motion, forces, duration = args
-    env = make_environment(SceneConfig(mass=mass), TaskConfig(duration=duration))
+    env = make_environment(SceneConfig(mass=mass), TaskConfig(duration=duration), seed=0)
     trials = []
     for f in forces:
         r = run_fixed_force_trial(env, NominalMotion(motion), f)
@@ -68,7 +68,7 @@ def _tracking(args: tuple[float, tuple[float, ...], float]) -> list[dict]:
     from envs.shadow_hand.trials import run_fixed_force_trial
 
     mass, forces, duration = args
-    env = make_environment(SceneConfig(mass=mass), TaskConfig(duration=duration))
+    env = make_environment(SceneConfig(mass=mass), TaskConfig(duration=duration), seed=0)
     rows = []
     for f in forces:
         r = run_fixed_force_trial(env, None, f)

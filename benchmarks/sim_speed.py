@@ -50,7 +50,7 @@ def main(argv: list[str] | None = None) -> dict:
     torch.set_num_threads(1)
     duration = 8.0 if args.quick else 25.0
     repeats = args.repeats or (3 if args.quick else 5)
-    env = make_environment(SceneConfig(mass=0.9), TaskConfig(duration=duration))
+    env = make_environment(SceneConfig(mass=0.9), TaskConfig(duration=duration), seed=0)
     motion = NominalMotion("z_lift")
     m, d = env.physics.model.ptr, env.physics.data.ptr
     n_phys = int(round(duration / m.opt.timestep))

@@ -17,13 +17,13 @@ MASSES = (0.1, 0.5, 0.9)
 def test_scene_loads_the_installed_assets_and_copies_none():
     xml = build_scene_xml(SceneConfig())
     assert asset_dir() in xml  # meshes are referenced from the installed package
-    env = make_environment()
+    env = make_environment(seed=0)
     assert env.physics.model.nu == 20 - 2 + 6  # hand servos without the wrist, plus the base
 
 
 @pytest.mark.parametrize("mass", MASSES)
 def test_grasp_acquisition_succeeds_for_every_mass(mass):
-    env = make_environment(SceneConfig(mass=mass))
+    env = make_environment(SceneConfig(mass=mass), seed=0)
     ts = env.reset()
     contact, force, _ = env.physics.tip_contacts()
     assert contact.all(), "thumb and both fingers touch the object"
@@ -57,7 +57,7 @@ def test_acquisition_is_deterministic():
 
 @pytest.mark.parametrize("grasp_force", [3.0, 5.0, 9.0])
 def test_realized_squeeze_tracks_the_commanded_grasp_force(grasp_force):
-    env = make_environment(SceneConfig(mass=0.5), TaskConfig(duration=3.0))
+    env = make_environment(SceneConfig(mass=0.5), TaskConfig(duration=3.0), seed=0)
     result = run_fixed_force_trial(env, None, grasp_force)
     assert result.held
     # mean over fingertips of the realized normal force (second half of a static hold)
@@ -65,14 +65,14 @@ def test_realized_squeeze_tracks_the_commanded_grasp_force(grasp_force):
 
 
 def test_high_force_holds_for_25_s_with_little_slip():
-    env = make_environment(SceneConfig(mass=0.9))
+    env = make_environment(SceneConfig(mass=0.9), seed=0)
     result = run_fixed_force_trial(env, NominalMotion("z_lift"), 9.0)
     assert result.held and result.grasp_duration == pytest.approx(25.0)
     assert result.max_slip < 3.0
 
 
 def test_zero_force_drops_the_heavy_object():
-    env = make_environment(SceneConfig(mass=0.9))
+    env = make_environment(SceneConfig(mass=0.9), seed=0)
     result = run_fixed_force_trial(env, NominalMotion("z_lift"), 0.0)
     assert not result.held
     assert result.grasp_duration < 5.0
@@ -80,7 +80,7 @@ def test_zero_force_drops_the_heavy_object():
 
 @pytest.mark.parametrize("kind", ["z_lift", "xz_circle", "y_rotate"])
 def test_base_moves_the_grasp_centroid_along_the_nominal_motion(kind):
-    env = make_environment(SceneConfig(mass=0.1))
+    env = make_environment(SceneConfig(mass=0.1), seed=0)
     env.reset()
     motion = NominalMotion(kind)
     action = np.zeros(7)

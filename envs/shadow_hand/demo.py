@@ -75,7 +75,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     forces = [float(f) for f in args.forces.split(",")]
     os.makedirs(args.out, exist_ok=True)
-    env = make_environment(SceneConfig(mass=args.mass), TaskConfig(duration=args.duration))
+    env = make_environment(SceneConfig(mass=args.mass), TaskConfig(duration=args.duration), seed=0)
     motion = NominalMotion(args.motion)
     print(
         f"Shadow Hand holding a {args.mass:g} kg cuboid through {args.motion} "
