@@ -26,6 +26,7 @@ import json
 import os
 import statistics
 import time
+import warnings
 from pathlib import Path
 
 import torch
@@ -162,10 +163,14 @@ class LearningRun:
         steps = int(round(cfg.task.duration / cfg.task.control_period))
         policy = self._policy(k)
         t0 = time.perf_counter()
-        collector = Collector(
-            self.env, policy, frames_per_batch=steps, total_frames=-1, trajs_per_batch=1,
-            traj_format="cat", max_frames_per_traj=steps,
-        )  # fmt: skip
+        with warnings.catch_warnings():
+            # the collector re-wraps our TransformedEnv; unwrapping it is what we want
+            warnings.filterwarnings("ignore", message="Nested TransformedEnvs")
+            collector = Collector(
+                self.env, policy, frames_per_batch=steps, total_frames=-1, trajs_per_batch=1,
+                traj_format="cat", max_frames_per_traj=steps,
+                auto_register_policy_transforms=False,  # the policies need no InitTracker
+            )  # fmt: skip
         try:
             traj = next(iter(collector))
         finally:
