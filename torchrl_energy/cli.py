@@ -2,6 +2,7 @@
 
     torchrl-energy train [group=choice ...] [field=value ...]   # e.g. task=yrotate_500g seed=3
     torchrl-energy train resume=runs/zlift_900g_energy_tactile_seed0
+    torchrl-energy sweep task=zlift_900g,yrotate_900g seed=0,1,2 [hydra/launcher=submitit_slurm]
     torchrl-energy eval RUN_DIR [--trials 3]                     # learned controller, no learning
     torchrl-energy plot RUN_DIR [RUN_DIR ...] [--out PNG]        # overlay runs (median, IQR)
 
@@ -120,11 +121,15 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{group.name}: {', '.join(sorted(f.stem for f in group.glob('*.yaml')))}")
             return 0
         return _train(rest)
+    if cmd == "sweep":
+        from torchrl_energy.sweep import main as sweep
+
+        return sweep(rest)
     if cmd == "eval":
         return _eval(rest)
     if cmd == "plot":
         return _plot(rest)
-    print(f"error: unknown command {cmd!r}; use train, eval or plot", file=sys.stderr)
+    print(f"error: unknown command {cmd!r}; use train, sweep, eval or plot", file=sys.stderr)
     return 2
 
 
