@@ -81,6 +81,16 @@ def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
     assert metrics[-1]["interaction_time"] == pytest.approx(sum(r["duration"] for r in metrics))
 
 
+@pytest.mark.parametrize(
+    "method", ["energy_observed", "object_observed", "interaction_observed", "feedback_ctrl"]
+)
+def test_every_method_runs_a_tiny_loop(tmp_path, method):
+    cfg = load_config(TINY + [f"out_dir={tmp_path}", f"method={method}", "loop.trials=2"])
+    metrics = train(cfg, echo=lambda *a: None)
+    assert len(metrics) == 2
+    assert all(0.5 <= r["mean_force"] <= 15.0 for r in metrics)
+
+
 def test_resume_continues_where_the_checkpoint_left_off(tmp_path):
     base = TINY + [f"out_dir={tmp_path}"]
     full = train(load_config(base + ["run_name=full"]), echo=lambda *a: None)

@@ -19,7 +19,9 @@ from torchrl_energy.transforms import (
     ENERGY_KEYS,
     EnergyAbstraction,
     EnergyObserved,
+    InteractionObservedState,
     MassFluctuationCost,
+    ObjectObservedState,
 )
 
 OUT = [("energy", k) for k in ENERGY_KEYS]
@@ -174,3 +176,20 @@ def test_reward_is_minus_the_residual_cost_against_the_previous_reference():
     out = cost(td)
     e = 0.6 - 2.0 * 0.06
     assert out["next", "reward"].item() == pytest.approx(-((e / 0.5) ** 2))
+
+
+@pytest.mark.parametrize("cls", [ObjectObservedState, InteractionObservedState])
+def test_observed_states_start_at_zero_and_match_offline(cls):
+    env = TransformedEnv(make_env(mass=0.5, duration=1.0, seed=0), cls())
+    check_env_specs(env)
+    r = env.rollout(10, policy(6.0))
+    assert r["observed", "state"][0, :3].abs().max() == 0
+    torch.testing.assert_close(
+        r["next", "observed", "state"][:, 3:], r["next", "privileged", "object_linear_velocity"]
+    )
+    out = cls()(r.exclude("observed", ("next", "observed")).clone())
+    torch.testing.assert_close(out["next", "observed", "state"], r["next", "observed", "state"])
+    if cls is ObjectObservedState:  # the Z-lift moves the object up by up to 8 cm
+        assert r["next", "observed", "state"][:, 2].max() > 0.01
+    else:  # held at 6 N the object barely moves in the hand
+        assert r["next", "observed", "state"][:, :3].norm(dim=-1).max() < 0.003

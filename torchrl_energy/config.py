@@ -29,8 +29,16 @@ __all__ = [
     "recipes_dir",
 ]
 
-METHODS = ("energy_tactile", "energy_observed", "fixed_force", "feedback_ctrl")
-LEARNING_METHODS = ("energy_tactile", "energy_observed")
+METHODS = (
+    "energy_tactile",
+    "energy_observed",
+    "object_observed",
+    "interaction_observed",
+    "fixed_force",
+    "feedback_ctrl",
+)
+LEARNING_METHODS = ("energy_tactile", "energy_observed", "object_observed", "interaction_observed")
+OBSERVED_METHODS = ("object_observed", "interaction_observed")
 
 
 class ConfigError(ValueError):
@@ -63,6 +71,8 @@ class MethodConfig:
     energy_scale: float = 0.05  # J (cost)
     effort_weight: float = 1.0  # cost of (F*/force_scale)^2 per step
     force_scale: float = 10.0  # N
+    state_scale: float = 0.005  # m: the observed-state costs' unit (object_/interaction_observed)
+    height_goal: float = 0.2  # m above the start: object_observed maximises height towards it
 
 
 @dataclasses.dataclass

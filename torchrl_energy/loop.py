@@ -37,21 +37,23 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from torchrl_energy.baselines import FeedbackCtrl, FixedForce, RandomForce
-from torchrl_energy.config import LEARNING_METHODS, ConfigError, TrainConfig
+from torchrl_energy.config import LEARNING_METHODS, OBSERVED_METHODS, ConfigError, TrainConfig
 from torchrl_energy.models import FourierGaussianModel
 from torchrl_energy.motion import MotionPolicy, NominalMotion
 from torchrl_energy.planners import PMPC
-from torchrl_energy.transforms import EnergyAbstraction, EnergyObserved, MassFluctuationCost
+from torchrl_energy.transforms import (
+    EnergyAbstraction,
+    EnergyObserved,
+    InteractionObservedState,
+    MassFluctuationCost,
+    ObjectObservedState,
+    height_cost_terms,
+    slip_cost_terms,
+)
 
 __all__ = ["CheckpointError", "LearningRun", "make_base_env", "train"]
 
 CHECKPOINT_VERSION = 1
-_KEEP = [
-    ("energy", "state"),
-    "action",
-    ("next", "energy", "state"),
-    ("next", "energy", "valid"),
-]
 
 
 class CheckpointError(RuntimeError):
@@ -102,22 +104,44 @@ class LearningRun:
         self.cost = MassFluctuationCost(
             energy_scale=m.energy_scale, effort_weight=m.effort_weight, force_scale=m.force_scale
         )
-        self.model = FourierGaussianModel(num_features=cfg.model.num_features, seed=cfg.seed)
+        observed = m.name in OBSERVED_METHODS
+        self.state_key = ("observed", "state") if observed else ("energy", "state")
+        self.model = FourierGaussianModel(
+            state_dim=6 if observed else 10,
+            num_features=cfg.model.num_features,
+            seed=cfg.seed,
+            state_key=self.state_key,
+            next_state_key=("next", *self.state_key),
+        )
+        cost_terms, planner_cost = None, self.cost
+        if observed:
+            cost_terms = (
+                height_cost_terms(m.height_goal)
+                if m.name == "object_observed"
+                else slip_cost_terms()
+            )
+            planner_cost = MassFluctuationCost(
+                energy_scale=m.state_scale, effort_weight=m.effort_weight, force_scale=m.force_scale
+            )
         p = cfg.planner
         self.planner = PMPC(
-            self.model, self.cost, self.motion, method=p.method, uncertainty=p.uncertainty,
+            self.model, planner_cost, self.motion, method=p.method, uncertainty=p.uncertainty,
             horizon=p.horizon, control_period=cfg.task.control_period,
             force_bounds=(p.force_min, p.force_max), particles=p.particles,
             candidates=p.candidates, elites=p.elites, iterations=p.iterations, knots=p.knots,
             gradient_steps=p.gradient_steps, learning_rate=p.learning_rate, risk=p.risk,
             max_force_change=p.max_force_change, max_force_decrease=p.max_force_decrease,
             initial_force=0.5 * (cfg.loop.random_force_min + cfg.loop.random_force_max),
-            seed=cfg.seed,
+            seed=cfg.seed, state_key=self.state_key, cost_terms=cost_terms,
         )  # fmt: skip
-        transform = EnergyObserved() if m.name == "energy_observed" else EnergyAbstraction()
+        transforms = [EnergyObserved() if m.name == "energy_observed" else EnergyAbstraction()]
+        if m.name == "object_observed":
+            transforms.append(ObjectObservedState())
+        elif m.name == "interaction_observed":
+            transforms.append(InteractionObservedState())
         self.env = TransformedEnv(
             make_base_env(cfg, seed=cfg.seed),
-            Compose(transform, self.cost, self.planner.primer()),
+            Compose(*transforms, self.cost, self.planner.primer()),
         )
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000))
         self.metrics: list[dict] = []
@@ -178,10 +202,16 @@ class LearningRun:
         collect_s = time.perf_counter() - t0
         fit_stats = {}
         if self.learning:
-            self.buffer.extend(traj.select(*_KEEP).clone())
+            keep = [
+                self.state_key,
+                "action",
+                ("next", *self.state_key),
+                ("next", "energy", "valid"),
+            ]
+            self.buffer.extend(traj.select(*keep).clone())
             t1 = time.perf_counter()
             fit_stats = self.model.fit(
-                _clip_states(self.buffer[:], cfg.model.clip_quantile),
+                _clip_states(self.buffer[:], cfg.model.clip_quantile, self.state_key),
                 iterations=cfg.model.iterations, lr=cfg.model.learning_rate,
                 max_points=cfg.model.max_points,
             )  # fmt: skip
@@ -330,7 +360,7 @@ class LearningRun:
         return self.metrics
 
 
-def _clip_states(data: TensorDictBase, q: float) -> TensorDictBase:
+def _clip_states(data: TensorDictBase, q: float, key=("energy", "state")) -> TensorDictBase:
     """Winsorise the energy states (and next states) per dimension to the [q, 1 - q] quantiles.
 
     A lost grasp produces a few transitions whose powers are 10-100x the usual ones; left as they
@@ -340,11 +370,11 @@ def _clip_states(data: TensorDictBase, q: float) -> TensorDictBase:
     if q <= 0:
         return data
     data = data.clone()
-    both = torch.cat([data["energy", "state"], data["next", "energy", "state"]])
+    both = torch.cat([data[key], data[("next", *key)]])
     lo = torch.quantile(both.double(), q, dim=0).to(both.dtype)
     hi = torch.quantile(both.double(), 1 - q, dim=0).to(both.dtype)
-    for key in (("energy", "state"), ("next", "energy", "state")):
-        data[key] = torch.maximum(torch.minimum(data[key], hi), lo)
+    for k in (key, ("next", *key)):
+        data[k] = torch.maximum(torch.minimum(data[k], hi), lo)
     return data
 
 

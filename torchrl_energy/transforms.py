@@ -38,6 +38,10 @@ __all__ = [
     "ENERGY_KEYS",
     "EnergyAbstraction",
     "EnergyObserved",
+    "InteractionObservedState",
+    "ObjectObservedState",
+    "height_cost_terms",
+    "slip_cost_terms",
     "MassFluctuationCost",
     "residual_vector",
 ]
@@ -460,3 +464,143 @@ class MassFluctuationCost(Transform):
 
     def transform_reward_spec(self, reward_spec: Composite) -> Composite:
         return reward_spec
+
+
+class _ObservedState(Transform):
+    """Base of the observed-state baselines' observations (they read ``("privileged", ...)``).
+
+    Writes ``("observed", "state")`` [6] = [q - q_0 (3), object linear velocity (3)], q a
+    per-observation 3-vector and q_0 its value at the episode start, carried in the tensordict
+    under ``("observed", "carry", "start")`` (reset with the episode; offline, found from the
+    episode starts like ``EnergyAbstraction``).
+    """
+
+    prefix = "observed"
+
+    def __init__(self, time_dim: int = -1, done_key: NestedKey = "done"):
+        super().__init__(
+            in_keys=[("privileged", "object_position")], out_keys=[("observed", "state")]
+        )
+        self.time_dim, self.done_key = time_dim, done_key
+
+    def _quantity(self, td: TensorDictBase) -> torch.Tensor:
+        raise NotImplementedError
+
+    def _state(self, td: TensorDictBase, start: torch.Tensor) -> torch.Tensor:
+        q = self._quantity(td)
+        vel = td.get(("privileged", "object_linear_velocity")).to(q.dtype)
+        return torch.cat([q - start, vel], -1)
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        start = tensordict.get(("observed", "carry", "start"), None)
+        if start is None:
+            start = self._quantity(next_tensordict)
+        next_tensordict.set(("observed", "state"), self._state(next_tensordict, start))
+        next_tensordict.set(("observed", "carry", "start"), start)
+        return next_tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
+        start = self._quantity(tensordict_reset)
+        reset = _get_reset(self.parent.reset_keys[0], tensordict) if self.parent else None
+        old = tensordict.get(("observed", "carry", "start"), None)
+        if reset is not None and old is not None and not reset.all():
+            start = torch.where(
+                reset.reshape(*reset.shape, *(1,) * (old.ndim - reset.ndim)), start, old
+            )
+        tensordict_reset.set(("observed", "state"), self._state(tensordict_reset, start))
+        tensordict_reset.set(("observed", "carry", "start"), start)
+        return tensordict_reset
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        dim = self.time_dim % tensordict.batch_dims
+        td = tensordict.transpose(dim, -1) if dim != tensordict.batch_dims - 1 else tensordict
+        nxt = td.get("next")
+        init = td.get("is_init", None)
+        if init is not None:
+            starts = init.squeeze(-1).clone()
+        else:
+            done = td.get(("next", self.done_key)).squeeze(-1)
+            starts = torch.zeros_like(done)
+            starts[..., 1:] = done[..., :-1]
+        starts[..., 0] = True
+        q = self._quantity(td)  # root observations: the first of each episode is its start
+        t = torch.arange(starts.shape[-1]).expand_as(starts)
+        idx = torch.where(starts, t, torch.zeros_like(t)).cummax(-1).values
+        start = q.gather(-2, idx.unsqueeze(-1).expand_as(q))
+        td.set(("observed", "state"), self._state(td, start))
+        nxt.set(("observed", "state"), self._state(nxt, start))
+        td.set("next", nxt)
+        if td is not tensordict:
+            tensordict.update(td.transpose(dim, -1))
+        return tensordict
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        shape = observation_spec.shape
+        dtype = observation_spec[("privileged", "object_position")].dtype
+        observation_spec[("observed", "state")] = Unbounded(shape=shape + (6,), dtype=dtype)
+        observation_spec[("observed", "carry", "start")] = Unbounded(
+            shape=shape + (3,), dtype=dtype
+        )
+        return observation_spec
+
+    def transform_input_spec(self, input_spec: Composite) -> Composite:
+        obs = self.parent.output_spec["full_observation_spec"] if self.parent else None
+        if obs is None:
+            return input_spec
+        dtype = obs[("privileged", "object_position")].dtype
+        state = input_spec["full_state_spec"]
+        if state is None:
+            state = Composite(shape=input_spec.shape, device=input_spec.device)
+        state[("observed", "carry", "start")] = Unbounded(
+            shape=input_spec.shape + (3,), dtype=dtype
+        )
+        input_spec["full_state_spec"] = state
+        return input_spec
+
+
+class ObjectObservedState(_ObservedState):
+    """Object-Observed baseline's state: [object position - its start (3), object velocity (3)]."""
+
+    def _quantity(self, td: TensorDictBase) -> torch.Tensor:
+        return td.get(("privileged", "object_position"))
+
+
+class InteractionObservedState(_ObservedState):
+    """Interaction-Observed baseline's state: [(object centre - grasp centroid) - its start (3),
+    object velocity (3)]: the first part is the object's slip in the hand, the grasp centroid the
+    mean tactile contact point of the window's last sample (all fingers when none touches)."""
+
+    def _quantity(self, td: TensorDictBase) -> torch.Tensor:
+        pos = td.get(("tactile", "position"))[..., -1, :, :]
+        contact = td.get(("tactile", "contact"))[..., -1, :]
+        w = contact.to(pos.dtype).unsqueeze(-1)
+        any_contact = contact.any(-1, keepdim=True)
+        centroid = torch.where(
+            any_contact, (pos * w).sum(-2) / w.sum(-2).clamp_min(1.0), pos.mean(-2)
+        )
+        return td.get(("privileged", "object_position")).to(pos.dtype) - centroid
+
+
+def height_cost_terms(goal: float, scale_index: int = 2):
+    """Object-Observed's naive heuristic as planner cost terms: (z - goal)^2 with a goal above any
+    reachable height, i.e. 'maximise the object's height'."""
+
+    def terms(reference: torch.Tensor):
+        lead = reference.shape[:-1]
+        c = torch.zeros(*lead, 1, 6, dtype=reference.dtype)
+        c[..., 0, scale_index] = 1.0
+        return c, torch.full((*lead, 1), goal, dtype=reference.dtype)
+
+    return terms
+
+
+def slip_cost_terms():
+    """Interaction-Observed's objective as planner cost terms: |object - centroid - start|^2."""
+
+    def terms(reference: torch.Tensor):
+        lead = reference.shape[:-1]
+        c = torch.zeros(*lead, 3, 6, dtype=reference.dtype)
+        c[..., 0, 0] = c[..., 1, 1] = c[..., 2, 2] = 1.0
+        return c, torch.zeros(*lead, 3, dtype=reference.dtype)
+
+    return terms

@@ -78,6 +78,10 @@ class PMPC(TensorDictModuleBase):
             trial's final estimate); None = fall back to the safe force there.
         seed: seeds the particle and CEM noise (a generator owned by the planner).
         dtype: of the particle rollouts (float32: half the cost of float64, ample for planning).
+        cost_terms: None for the mass-fluctuation cost; otherwise a callable
+            ``reference [*B, 1] -> (C [*B, J, D], b [*B, J])`` giving a per-step state cost
+            sum_j (C_j x - b_j)^2 / s^2 (s = ``cost.energy_scale``) for the observed-state
+            baselines; no mass reference is needed then.
     """
 
     def __init__(
@@ -106,6 +110,7 @@ class PMPC(TensorDictModuleBase):
         reference_prior: float | None = None,
         seed: int = 0,
         dtype: torch.dtype = torch.float32,
+        cost_terms=None,
         state_key: NestedKey = ("energy", "state"),
         reference_key: NestedKey = ("energy", "mass_reference"),
         time_key: NestedKey = ("tactile", "time"),
@@ -151,6 +156,7 @@ class PMPC(TensorDictModuleBase):
         self.max_force_decrease = max_force_decrease if max_force_decrease else max_force_change
         self.generator = torch.Generator().manual_seed(seed)
         self.dtype = dtype
+        self.cost_terms = cost_terms
         self.state_key, self.reference_key, self.time_key = state_key, reference_key, time_key
         self.action_key, self.force_index = action_key, force_index
         self.plan_key, self.has_plan_key = ("planner", "plan"), ("planner", "has_plan")
@@ -204,7 +210,8 @@ class PMPC(TensorDictModuleBase):
         model, dtype = self.model, self.model.dtype
         x0, m_ref = x0.to(dtype), m_ref.to(dtype)
         forces = forces.to(dtype)
-        c_vec = residual_vector(m_ref).unsqueeze(-2)  # [*B, 1, D]
+        c_mat, c_off = self._terms(m_ref)  # [*B, J, D], [*B, J]
+        c_mat, c_off = c_mat.unsqueeze(-3), c_off.unsqueeze(-2)  # over candidates
         s2 = self.cost.energy_scale**2
         effort = (self.cost.effort_weight * (forces / self.cost.force_scale) ** 2).sum(-1)
         if self.uncertainty == "moments":
@@ -215,13 +222,23 @@ class PMPC(TensorDictModuleBase):
                 vel = velocity[..., h, :].to(dtype).unsqueeze(-2).expand(*forces.shape[:-1], 6)
                 u = torch.cat([vel, forces[..., h : h + 1]], -1)
                 mean, cov = model.moment_match(mean, cov, u)
-                e = (c_vec * mean).sum(-1)
+                e = (c_mat * mean.unsqueeze(-2)).sum(-1) - c_off  # [*B, C, J]
                 var = torch.einsum(
-                    "...i,...ij,...j->...", c_vec.expand_as(mean), cov, c_vec.expand_as(mean)
+                    "...ji,...ik,...jk->...j",
+                    c_mat.expand(*cov.shape[:-2], -1, -1),
+                    cov,
+                    c_mat.expand(*cov.shape[:-2], -1, -1),
                 )
-                total = total + (e * e + var) / s2
+                total = total + (e * e + var).sum(-1) / s2
             return total + effort
         return self._particle_cost(self._prepare(x0, m_ref, velocity, weights), forces) + effort
+
+    def _terms(self, m_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """(C [*B, J, D], b [*B, J]) of the per-step cost sum_j (C_j x - b_j)^2."""
+        if self.cost_terms is None:
+            c = residual_vector(m_ref)
+            return c.unsqueeze(-2), torch.zeros_like(c[..., :1])
+        return self.cost_terms(m_ref)
 
     def _prepare(self, x0, m_ref, velocity, weights) -> dict:
         """Constants of a planning call's particle rollouts (folded standardisation)."""
@@ -230,7 +247,7 @@ class PMPC(TensorDictModuleBase):
         w = model.omega / torch.exp(model.log_lengthscale)  # [K, d]
         s_in, m_in = model.in_std, model.in_mean
         scale = math.sqrt(2.0 / model.num_features)
-        c_vec = residual_vector(m_ref.to(model.dtype))  # [*B, D]
+        c_mat, c_off = self._terms(m_ref.to(model.dtype))  # [*B, J, D], [*B, J]
         ale = torch.exp(2 * model.log_noise) * model.out_std**2
         prep = {
             "x0": x0,
@@ -239,8 +256,9 @@ class PMPC(TensorDictModuleBase):
             "proj_v": velocity.to(w.dtype) @ (w[:, dx:-1] / s_in[dx:-1]).T - (m_in / s_in) @ w.T,
             "out": (weights * (model.out_std[:, None] * scale)).transpose(-1, -2),  # [P, M, D]
             "out_mean": model.out_mean,
-            "c": c_vec,
-            "ale_cost": ((c_vec**2) * ale).sum(-1),  # [*B]
+            "c": c_mat,
+            "b": c_off,
+            "ale_cost": ((c_mat**2) * ale).sum((-1, -2)),  # [*B]
             "lo": model.state_min,
             "hi": model.state_max,
         }
@@ -254,7 +272,8 @@ class PMPC(TensorDictModuleBase):
         lead = forces.shape[:-1]  # [*B, C]
         x = prep["x0"].unsqueeze(-2).expand(*lead, -1).unsqueeze(0).expand(p, *lead, -1)
         proj_f = forces.unsqueeze(-1) * prep["wf"]  # [*B, C, H, K]
-        c = prep["c"].unsqueeze(-2)  # [*B, 1, D]
+        c = prep["c"].unsqueeze(-3)  # [*B, 1, J, D]
+        b = prep["b"].unsqueeze(-2)  # [*B, 1, J]
         total = torch.zeros(p, *lead, dtype=x.dtype)
         s2 = self.cost.energy_scale**2
         for h in range(self.horizon):
@@ -264,8 +283,8 @@ class PMPC(TensorDictModuleBase):
             # imagined states stay inside the range seen in the data: a delta model chained over
             # the horizon otherwise drifts where it has no data and its costs are meaningless
             x = torch.maximum(torch.minimum(x, prep["hi"]), prep["lo"])
-            e = (x * c).sum(-1)
-            total = total + e * e
+            e = (x.unsqueeze(-2) * c).sum(-1) - b  # [P, *B, C, J]
+            total = total + (e * e).sum(-1)
         total = (total + self.horizon * prep["ale_cost"].unsqueeze(-1)) / s2
         if self.risk and p > 1:
             return total.mean(0) + self.risk * total.std(0)
@@ -327,7 +346,9 @@ class PMPC(TensorDictModuleBase):
         dtype = self.model.dtype
         x0 = tensordict.get(self.state_key)
         batch = x0.shape[:-1]
-        m_ref = tensordict.get(self.reference_key).to(dtype)
+        m_ref = tensordict.get(self.reference_key, None)
+        m_ref = torch.zeros(*batch, 1) if m_ref is None else m_ref
+        m_ref = m_ref.to(dtype)
         t = tensordict.get(self.time_key)[..., -1].to(dtype)
         prev = tensordict.get(self.plan_key, None)
         has_prev = tensordict.get(self.has_plan_key, None)
@@ -339,7 +360,7 @@ class PMPC(TensorDictModuleBase):
         shifted = torch.cat([prev[..., 1:], prev[..., -1:]], -1)
         start = torch.where(has_prev, shifted, torch.full_like(shifted, self.initial_force))
         safe = start[..., 0]
-        no_ref = m_ref.squeeze(-1) <= 0
+        no_ref = (m_ref.squeeze(-1) <= 0) & (self.cost_terms is None)
         if self.reference_prior is not None:
             m_ref = torch.where(m_ref > 0, m_ref, torch.full_like(m_ref, self.reference_prior))
             no_ref = torch.zeros_like(no_ref)
