@@ -65,6 +65,7 @@ class TaskConfig:
 @dataclasses.dataclass
 class MethodConfig:
     name: str = "energy_tactile"
+    label: str | None = None  # names the run instead of ``name`` (e.g. feedback_ctrl_k10)
     fixed_force: float = 5.0  # N (fixed_force)
     base_force: float = 4.0  # N (feedback_ctrl F0)
     gain: float = 10.0  # N per unit relative mass deviation (feedback_ctrl)
@@ -164,7 +165,8 @@ def load_config(overrides: list[str] | None = None, config_name: str = "train") 
         schema = OmegaConf.structured(TrainConfig)
         merged = OmegaConf.merge(schema, raw)
         if merged.run_name is None:
-            merged.run_name = f"{merged.task.name}_{merged.method.name}_seed{merged.seed}"
+            method = merged.method.label or merged.method.name
+            merged.run_name = f"{merged.task.name}_{method}_seed{merged.seed}"
         cfg: TrainConfig = OmegaConf.to_object(merged)
     except OmegaConfBaseException as e:
         key = getattr(e, "full_key", None) or "?"

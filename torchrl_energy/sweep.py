@@ -30,7 +30,7 @@ def _job(raw) -> dict | None:
 
     node = OmegaConf.merge(OmegaConf.structured(TrainConfig), raw)
     if node.run_name is None:
-        node.run_name = f"{node.task.name}_{node.method.name}_seed{node.seed}"
+        node.run_name = f"{node.task.name}_{node.method.label or node.method.name}_seed{node.seed}"
     cfg: TrainConfig = OmegaConf.to_object(node)
     validate(cfg)
     run_dir = os.path.join(cfg.out_dir, cfg.run_name)
