@@ -160,3 +160,16 @@ def test_force_rate_limit_bounds_the_change_per_step(model):
     assert 10.5 - 1e-5 <= out["action"][6].item() < 10.8  # at (or just above) the rate limit
     steps = torch.diff(torch.cat([torch.tensor([12.0]), out["planner", "plan"]]))
     assert (steps.abs() <= 1.5 + 1e-5).all()
+
+
+@pytest.mark.parametrize("method", ["cem", "gradient"])
+def test_moment_matched_uncertainty_plans_inside_the_bounds(model, method):
+    planner = PMPC(
+        model, COST, MOTION, method=method, uncertainty="moments", horizon=3,
+        candidates=8, elites=2, iterations=2, gradient_steps=2, force_bounds=(2.0, 12.0),
+        initial_force=8.0,
+    )  # fmt: skip
+    out = planner(state_td())
+    assert not out["planner", "fallback"].item()
+    assert 2.0 <= out["action"][6].item() <= 12.0
+    assert torch.isfinite(out["planner", "expected_cost"]).all()
