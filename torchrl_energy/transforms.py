@@ -40,6 +40,7 @@ __all__ = [
     "EnergyObserved",
     "InteractionObservedState",
     "ObjectObservedState",
+    "episode_starts",
     "height_cost_terms",
     "slip_cost_terms",
     "MassFluctuationCost",
@@ -225,7 +226,7 @@ class EnergyAbstraction(Transform):
         nxt = td.get("next")
         s_root, s_next = self._summarize(td), self._summarize(nxt)
         t_len = td.batch_size[-1]
-        starts = self._episode_starts(td)  # [*B, T]
+        starts = episode_starts(td, self.done_key)  # [*B, T]
         # the reset observations (no previous window)
         fresh = self._new_carry(s_root)
         fresh["has"] = torch.zeros_like(fresh["has"])
@@ -254,17 +255,6 @@ class EnergyAbstraction(Transform):
         if td is not tensordict:
             tensordict.update(td.transpose(dim, -1))
         return tensordict
-
-    def _episode_starts(self, td: TensorDictBase) -> torch.Tensor:
-        init = td.get("is_init", None)
-        if init is not None:
-            starts = init.squeeze(-1).clone()
-        else:
-            done = td.get(("next", self.done_key)).squeeze(-1)
-            starts = torch.zeros_like(done)
-            starts[..., 1:] = done[..., :-1]
-        starts[..., 0] = True
-        return starts
 
     # --- specs ---
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
@@ -314,14 +304,31 @@ class EnergyAbstraction(Transform):
         }
 
 
+def episode_starts(td: TensorDictBase, done_key: NestedKey = "done") -> torch.Tensor:
+    """[*B, T] True where an episode starts in a time-ordered tensordict (time last): from
+    ``is_init`` when present, else after each ``("next", done_key)``; the first entry always."""
+    init = td.get("is_init", None)
+    if init is not None:
+        starts = init.squeeze(-1).clone()
+    else:
+        done = td.get(("next", done_key)).squeeze(-1)
+        starts = torch.zeros_like(done)
+        starts[..., 1:] = done[..., :-1]
+    starts[..., 0] = True
+    return starts
+
+
+def _start_index(starts: torch.Tensor) -> torch.Tensor:
+    """Index of the start of each entry's episode: [*B, T]."""
+    t = torch.arange(starts.shape[-1], device=starts.device).expand_as(starts)
+    return torch.where(starts, t, torch.zeros_like(t)).cummax(-1).values
+
+
 def _segment_cumsum(x: torch.Tensor, starts: torch.Tensor) -> torch.Tensor:
     """Cumulative sum along dim -2 of ``x`` [*B, T, 1], restarting where ``starts`` [*B, T]."""
     c = x.cumsum(-2)
-    t = torch.arange(starts.shape[-1], device=x.device).expand_as(starts)
-    start_idx = torch.where(starts, t, torch.zeros_like(t)).cummax(-1).values  # [*B, T]
     before = torch.cat([torch.zeros_like(c[..., :1, :]), c[..., :-1, :]], -2)
-    base = before.gather(-2, start_idx.unsqueeze(-1).expand_as(c))
-    return c - base
+    return c - before.gather(-2, _start_index(starts).unsqueeze(-1).expand_as(c))
 
 
 class EnergyObserved(EnergyAbstraction):
@@ -515,17 +522,8 @@ class _ObservedState(Transform):
         dim = self.time_dim % tensordict.batch_dims
         td = tensordict.transpose(dim, -1) if dim != tensordict.batch_dims - 1 else tensordict
         nxt = td.get("next")
-        init = td.get("is_init", None)
-        if init is not None:
-            starts = init.squeeze(-1).clone()
-        else:
-            done = td.get(("next", self.done_key)).squeeze(-1)
-            starts = torch.zeros_like(done)
-            starts[..., 1:] = done[..., :-1]
-        starts[..., 0] = True
+        idx = _start_index(episode_starts(td, self.done_key))
         q = self._quantity(td)  # root observations: the first of each episode is its start
-        t = torch.arange(starts.shape[-1]).expand_as(starts)
-        idx = torch.where(starts, t, torch.zeros_like(t)).cummax(-1).values
         start = q.gather(-2, idx.unsqueeze(-1).expand_as(q))
         td.set(("observed", "state"), self._state(td, start))
         nxt.set(("observed", "state"), self._state(nxt, start))
