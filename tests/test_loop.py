@@ -155,3 +155,18 @@ def test_sigkill_mid_trial_resumes_to_the_same_trials(tmp_path):
         check=True, env=env, capture_output=True,
     )  # fmt: skip
     assert rows(tmp_path / "kill") == rows(tmp_path / "ref")
+
+
+def test_eval_and_plot_commands_on_a_finished_run(tmp_path, capsys):
+    from torchrl_energy.cli import main
+
+    cfg = load_config(TINY + [f"out_dir={tmp_path}", "run_name=ev"])
+    train(cfg, echo=lambda *a: None)
+    assert main(["eval", str(tmp_path / "ev"), "--trials", "2"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith("{")]
+    assert [r["eval_trial"] for r in lines] == [0, 1]
+    assert all(0 < r["grasp_duration"] <= 2.0 + 1e-6 for r in lines)  # TINY trials last 2 s
+    out = tmp_path / "overlay.png"
+    assert main(["plot", str(tmp_path / "ev"), str(tmp_path / "ev"), "--out", str(out)]) == 0
+    assert out.stat().st_size > 1000
+    assert main(["eval", str(tmp_path / "missing")]) == 2
