@@ -3,8 +3,8 @@
 ``RunRecorder`` writes one ``.rrd`` per run. Timeline ``interaction`` (s of simulated or real
 interaction across trials): per control step the grasp force F*, the mass estimate m~ (valid steps)
 and the running reference, the sums of applied and retained power, the slip; in 3D the fingertip
-contact points with force arrows and the object position. Timeline ``trial``: the per-trial
-metrics. Open it with ``rerun recording.rrd``.
+contact points with force arrows and the object pose (a transform with its axes). Timeline
+``trial``: the per-trial metrics. Open it with ``rerun recording.rrd``.
 
 ``RerunLogger`` is the same backend behind torchrl's ``Logger`` interface (scalars, histograms,
 hyperparameters; videos as image sequences), for users who plug it into their own trainers.
@@ -53,6 +53,7 @@ class RunRecorder:
         contacts = nxt["tactile", "position"][:, -1].numpy()
         forces = nxt["tactile", "force"][:, -1].numpy()
         obj = nxt["privileged", "object_position"].numpy()
+        quat = nxt["privileged", "object_orientation"].numpy()  # (w, x, y, z)
         times = t0 + nxt["tactile", "time"][:, -1].numpy()
         for i, t in enumerate(times):
             rec.set_time("interaction", duration=float(t))
@@ -65,7 +66,15 @@ class RunRecorder:
             rec.log("truth/slip_mm", rr.Scalars([float(slip[i])]))
             rec.log("scene/contacts", rr.Points3D(contacts[i], radii=0.003))
             rec.log("scene/forces", rr.Arrows3D(origins=contacts[i], vectors=0.005 * forces[i]))
-            rec.log("scene/object", rr.Points3D([obj[i]], radii=0.01))
+            w, x, y, z = (float(v) for v in quat[i])
+            rec.log(
+                "scene/object",
+                rr.Transform3D(translation=obj[i], quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
+            )
+            if i == 0:
+                rgb = [[255, 0, 0], [0, 255, 0], [0, 0, 255]]
+                axes = rr.Arrows3D(origins=np.zeros((3, 3)), vectors=0.03 * np.eye(3), colors=rgb)
+                rec.log("scene/object/axes", axes)
         rec.set_time("trial", sequence=int(row["trial"]))
         for key in ("grasp_duration", "mean_force", "max_slip_mm", "mass_estimate_final"):
             if row.get(key) is not None:
