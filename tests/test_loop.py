@@ -74,6 +74,11 @@ def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
     assert metrics[1]["policy"] == "learned" and metrics[1]["model_points"] > 0
     for name in ("config.yaml", "metrics.jsonl", "checkpoint.pt", "learning.png", "recording.rrd"):
         assert (run / name).exists(), name
+    rerun = os.path.join(os.path.dirname(sys.executable), "rerun")
+    verify = subprocess.run(
+        [rerun, "rrd", "verify", str(run / "recording.rrd")], capture_output=True
+    )
+    assert verify.returncode == 0, verify.stderr
     assert len(rows(run)) == 3
     for r in metrics:
         assert 0 < r["grasp_duration"] <= 2.0 + 1e-6

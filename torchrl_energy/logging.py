@@ -81,7 +81,9 @@ class RunRecorder:
                 rec.log(f"trials/{key}", rr.Scalars([float(row[key])]))
 
     def close(self) -> None:
+        """Finish the file (rerun writes its footer when the stream disconnects)."""
         self.rec.flush()
+        self.rec.disconnect()
 
 
 def progress_line(row: dict, cfg) -> str:
@@ -132,6 +134,11 @@ class RerunLogger(Logger):
         values = np.asarray(torch.as_tensor(data).detach().cpu()).ravel()
         counts, _ = np.histogram(values, bins=kwargs.get("bins", 30))
         self.experiment.log(name, _rr().BarChart(counts))
+
+    def close(self) -> None:
+        """Finish the recording file."""
+        self.experiment.flush()
+        self.experiment.disconnect()
 
     def __repr__(self) -> str:
         return f"RerunLogger(exp_name={self.exp_name}, path={self._path})"
