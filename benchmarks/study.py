@@ -9,7 +9,8 @@ can grow it. ``--summarize-only`` regenerates the table from existing run direct
 
     python benchmarks/study.py [--seeds 20] [--quick] [--summarize-only]
 
-Writes ``study.md`` and ``study.json`` to ``--out``; the last output line is one JSON object.
+Writes ``study.md``, ``study.json`` and ``study.png`` (the three Fig. 5 panels) to ``--out``; the
+last output line is one JSON object.
 """
 
 from __future__ import annotations
@@ -66,6 +67,63 @@ def summarize_runs(out: str, seeds: int, method: str = "energy_tactile") -> list
     return pairs
 
 
+def plot_study(out: str, seeds: int, path: str, method: str = "energy_tactile") -> None:
+    """The paper's Fig. 5 panels: per pair the median over seeds (and IQR) of grasp duration,
+    mass estimate / true mass and force vs trial, against the median interaction time."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
+    colors = {"100g": "tab:green", "500g": "tab:orange", "900g": "tab:red"}
+    styles = {"zlift": "-", "xzcircle": "--", "yrotate": ":"}
+    keys = (("grasp_duration", "grasp duration (s)"), ("mass_ratio", "mass estimate / true"),
+            ("mean_force", "mean grasp force F* (N)"))  # fmt: skip
+    for task in TASKS:
+        runs = []
+        for seed in range(seeds):
+            path_m = os.path.join(out, f"{task}_{method}_seed{seed}", "metrics.jsonl")
+            if os.path.exists(path_m):
+                rows = [json.loads(line) for line in open(path_m) if line.strip()]
+                if rows:
+                    runs.append(rows)
+        if not runs:
+            continue
+        n = max(len(r) for r in runs)
+
+        # runs stop early once they hold: carry their last trial forward
+        def value(r, i, key):
+            x = r[min(i, len(r) - 1)]
+            if key == "mass_ratio":
+                return (
+                    np.nan
+                    if not x["mass_estimate_final"]
+                    else x["mass_estimate_final"] / x["true_mass"]
+                )
+            return x[key]
+
+        t = np.median([[value(r, i, "interaction_time") for i in range(n)] for r in runs], 0)
+        motion, mass = task.split("_")
+        for ax, (key, label) in zip(axes, keys, strict=True):
+            v = np.array([[value(r, i, key) for i in range(n)] for r in runs], dtype=float)
+            q1, med, q3 = np.nanpercentile(v, [25, 50, 75], axis=0)
+            ax.plot(t, med, styles[motion], color=colors[mass], label=task)
+            ax.fill_between(t, q1, q3, color=colors[mass], alpha=0.08)
+            ax.set_xlabel("interaction time (s)")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+    axes[0].axhline(TARGET, color="k", lw=0.8)
+    axes[1].axhline(1.0, color="k", lw=0.8)
+    axes[1].set_ylim(0.5, 1.5)
+    axes[2].legend(fontsize=7, ncol=3)
+    fig.suptitle(f"Learning from scratch, {seeds} runs per pair (median, IQR)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
 def table(pairs: list[dict]) -> str:
     lines = [
         "| pair | runs | reached 25 s | median time to 25 s (s) | final mass error "
@@ -113,6 +171,7 @@ def main(argv: list[str] | None = None) -> dict:
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "study.md"), "w") as fh:
         fh.write(md)
+    plot_study(args.out, seeds, os.path.join(args.out, "study.png"))
     ok_time = sum(
         p["median_time_to_25s"] is not None and p["median_time_to_25s"] <= 120 for p in pairs
     )
