@@ -35,6 +35,20 @@ def rigid_grasp(centre, accel, mass, squeeze=5.0):
     return force, pos
 
 
+def step(cur, prev, cfg):
+    """Powers, m~ and validity of window ``cur`` following window ``prev``."""
+    return combine(
+        cur,
+        prev.last_force,
+        prev.last_position,
+        prev.last_contact,
+        prev.retained,
+        prev.steady,
+        torch.tensor(True),
+        cfg,
+    )
+
+
 def run_windows(times, centre_fn, accel_fn, mass, window, cfg):
     """Split a trajectory into windows; return per-step (m~, valid)."""
     masses, valids = [], []
@@ -45,16 +59,7 @@ def run_windows(times, centre_fn, accel_fn, mass, window, cfg):
         contact = torch.ones(window, OFFSETS.shape[0], dtype=torch.bool)
         cur = summarize_window(force, pos, contact, t, cfg)
         if prev is not None:
-            _, _, m, v = combine(
-                cur,
-                prev.last_force,
-                prev.last_position,
-                prev.last_contact,
-                prev.retained,
-                prev.steady,
-                torch.tensor(True),
-                cfg,
-            )
+            _, _, m, v = step(cur, prev, cfg)
             masses.append(m.item())
             valids.append(v.item())
         prev = cur
@@ -133,16 +138,7 @@ def test_slipping_grasp_gives_a_biased_fluctuating_estimate():
         contact = torch.ones(window, 3, dtype=torch.bool)
         cur = summarize_window(force, pos, contact, t, cfg)
         if prev is not None:
-            _, _, m, v = combine(
-                cur,
-                prev.last_force,
-                prev.last_position,
-                prev.last_contact,
-                prev.retained,
-                prev.steady,
-                torch.tensor(True),
-                cfg,
-            )
+            _, _, m, v = step(cur, prev, cfg)
             if v.item():
                 masses.append(m.item())
         prev = cur
@@ -171,16 +167,7 @@ def test_no_contact_and_still_object_are_invalid_not_nan():
     force, pos = rigid_grasp(still, torch.zeros(10, 3, dtype=torch.float64), 0.5)
     for contact in (torch.ones(10, 3, dtype=torch.bool), torch.zeros(10, 3, dtype=torch.bool)):
         s = summarize_window(force, pos, contact, times, cfg)
-        pa, pr, m, v = combine(
-            s,
-            s.last_force,
-            s.last_position,
-            s.last_contact,
-            s.retained,
-            s.steady,
-            torch.tensor(True),
-            cfg,
-        )
+        pa, pr, m, v = step(s, s, cfg)
         assert not v.item() and m.item() == 0.0
         assert torch.isfinite(pa).all() and torch.isfinite(pr).all()
 
