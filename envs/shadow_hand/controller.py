@@ -190,6 +190,13 @@ class FingerForceController:
         f = float(np.clip(grasp_force, 0.0, self.cfg.max_grasp_force))
         self.desired = f * self._shares
 
+    def set_finger_forces(self, forces: np.ndarray) -> None:
+        """Per-finger normal force targets [F], N, each clipped to [0, max_grasp_force]."""
+        forces = np.asarray(forces, dtype=float).reshape(-1)
+        if forces.shape != self._shares.shape:
+            raise ValueError(f"finger forces need {len(self._shares)} values, got {len(forces)}")
+        self.desired = np.clip(forces, 0.0, self.cfg.max_grasp_force)
+
     def measured_normal(self, physics: GraspPhysics, force: np.ndarray | None = None) -> np.ndarray:
         """Normal force of each fingertip along its push direction, N ([F]).
 

@@ -88,6 +88,10 @@ class SceneIndex:
             if mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j).startswith("robot0:")
         ]
         self.hand_qpos = np.array([model.jnt_qposadr[j] for j in hand_joints])
+        self.hand_dofs = np.array([model.jnt_dofadr[j] for j in hand_joints])
+        self.hand_joint_names = [
+            mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_JOINT, j) for j in hand_joints
+        ]
         # sensordata slices: per finger [found, fx, fy, fz, px, py, pz]
         self.tip_sensor = np.array([fi.sensor for fi in self.fingers])
         self.tip_block = self.tip_sensor[:, None] + np.arange(7)

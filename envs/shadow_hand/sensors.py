@@ -94,20 +94,20 @@ class TactileSensorModel:
             else np.zeros((self.n_fingers, 3))
         )
 
-    def read(
+    def measure(
         self,
         window: dict[str, np.ndarray],
         rng: np.random.Generator,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(force [W, F, 3] world N, position [W, F, 3] world m, contact [W, F]) as measured.
+        """What the sensors report, in each fingertip's own frame: (force [W, F, 3] N, contact
+        location on the pad [W, F, 3] m, contact [W, F]); a hardware driver sends exactly this.
 
         ``window`` holds the task's exact ``tactile_force`` (world), ``tactile_location`` (fingertip
-        frame), ``tactile_contact``, ``pad_position`` and ``pad_rotation`` (world <- fingertip).
+        frame), ``tactile_contact`` and ``pad_rotation`` (world <- fingertip).
         """
         cfg = self.cfg
-        rot, pad = window["pad_rotation"], window["pad_position"]
+        rot = window["pad_rotation"]
         found = window["tactile_contact"]
-        # force in the sensor frame
         f_local = np.einsum("wfji,wfj->wfi", rot, window["tactile_force"])
         loc = window["tactile_location"]
         if not cfg.ideal:
@@ -119,6 +119,18 @@ class TactileSensorModel:
             loc = _quantise(loc, cfg.location_resolution)
         contact = found & (np.linalg.norm(f_local, axis=-1) > cfg.contact_threshold)
         loc = np.where(contact[..., None], loc, self.pad_centre)
+        return f_local, loc, contact
+
+    def read(
+        self,
+        window: dict[str, np.ndarray],
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(force [W, F, 3] world N, position [W, F, 3] world m, contact [W, F]) as measured:
+        :meth:`measure` composed with the fingertip frames (``pad_position``/``pad_rotation``,
+        the forward kinematics of the joint positions)."""
+        f_local, loc, contact = self.measure(window, rng)
+        rot, pad = window["pad_rotation"], window["pad_position"]
         force = np.einsum("wfij,wfj->wfi", rot, f_local)
         position = pad + np.einsum("wfij,wfj->wfi", rot, loc)
         return force, position, contact

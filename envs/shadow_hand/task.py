@@ -12,7 +12,9 @@ Observations (numpy, per step):
     ``tactile_position`` [W, F, 3] the simulator's contact point, world, m (for checks only);
     ``tactile_contact`` [W, F]; ``tactile_time`` [W] s since the grasp was acquired (the instant
     of the sample: sensors, contact points and kinematics all come from the same forward pass);
-    ``qpos`` [22] hand joints;
+    ``joint_positions`` / ``joint_velocities`` [W, 22] and ``base_position`` [W, 3] /
+    ``base_quaternion`` [W, 4] (hand mount pose, world) at each sample: proprioception, what a
+    hardware driver reports; ``qpos`` [22] hand joints at the end of the step;
     ``object_position`` [3], ``object_quaternion`` [4], ``object_velocity`` [6] and
     ``object_position_window`` [W, 3] (the object centre at each sample) (privileged);
     ``slip`` [1] mm, object displacement relative to the grasp centroid since acquisition, in the
@@ -114,6 +116,7 @@ class GraspTask(base.Task):
         self._slip = 0.0
         self._rel0 = np.zeros(3)
         self._t0 = 0.0
+        self._hand_qpos_index = physics.index.hand_qpos
 
     # --- dm_control Task API ---
     def action_spec(self, physics):
@@ -225,6 +228,10 @@ class GraspTask(base.Task):
             win["pad_rotation"][k] = pad_r
             win["tactile_contact"][k] = contact
             win["object_position"][k] = physics.object_position()
+            win["joint_positions"][k], win["joint_velocities"][k] = self._sample_joints
+            b = physics.index.mount_body
+            win["base_position"][k] = physics.data.xpos[b]
+            win["base_quaternion"][k] = physics.data.xquat[b]
             # the sensors are from the forward pass at the start of the sample's last mj_step
             win["tactile_time"][k] = physics.data.time - physics.model.opt.timestep - self._t0
         return win
@@ -235,7 +242,14 @@ class GraspTask(base.Task):
         dt = self._sample_dt
         self.fingers.apply(physics, dt, self._last_contacts[1])
         self.base.apply(physics, d.time + 0.5 * dt)
-        mujoco.mj_step(physics.model.ptr, d, self.physics_steps_per_sample)
+        n = self.physics_steps_per_sample
+        if n > 1:
+            mujoco.mj_step(physics.model.ptr, d, n - 1)
+        # joints at the instant of the last forward pass (the sensors' instant): mj_step
+        # integrates qpos after the pass that computes the sensors and the body poses
+        index = physics.index
+        self._sample_joints = (d.qpos[index.hand_qpos].copy(), d.qvel[index.hand_dofs].copy())
+        mujoco.mj_step(physics.model.ptr, d, 1)
         self._last_contacts = physics.tip_contacts()
 
     def _object_in_hand(self, physics: GraspPhysics) -> np.ndarray:
@@ -252,6 +266,7 @@ class GraspTask(base.Task):
 
     def _empty_window(self) -> dict[str, np.ndarray]:
         w, f = self.cfg.samples_per_step, len(self.targets.push)
+        nj = len(self._hand_qpos_index)
         return {
             "tactile_force": np.zeros((w, f, 3)),
             "tactile_position": np.zeros((w, f, 3)),
@@ -261,6 +276,10 @@ class GraspTask(base.Task):
             "tactile_contact": np.zeros((w, f), dtype=bool),
             "tactile_time": np.zeros(w),
             "object_position": np.zeros((w, 3)),
+            "joint_positions": np.zeros((w, nj)),
+            "joint_velocities": np.zeros((w, nj)),
+            "base_position": np.zeros((w, 3)),
+            "base_quaternion": np.zeros((w, 4)),
         }
 
 

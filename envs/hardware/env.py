@@ -1,0 +1,345 @@
+"""A real (or served) hand as a TorchRL env with the simulated env's keys and specs.
+
+``HardwareHandEnv`` speaks the hand protocol (``PROTOCOL.md``) to a hand server and emits what
+``envs.shadow_hand.ShadowHandGraspEnv`` emits, so every transform, model, planner and recipe runs
+unchanged:
+
+* ``("tactile", "force")`` / ``("tactile", "position")`` [W, F, 3]: the fingertip sensors'
+  readings (fingertip frame) turned into world frame with the fingertip poses from
+  :class:`torchrl_energy.kinematics.HandKinematics` (forward kinematics of the reported joint
+  positions, on the reported base pose); ``("tactile", "contact")`` [W, F]; ``("tactile",
+  "time")`` [W] s since the grasp was acquired;
+* ``("proprio", "qpos")`` [J]: the joint positions of the last sample;
+* ``("privileged", ...)``: what the server supplies (a simulator all of it; a real hand usually
+  nothing) and NaN otherwise; ``mass`` falls back to the ``mass`` argument (the weighed object,
+  used for evaluation only), ``grasp_duration`` is counted here.
+
+``terminated`` when the server reports the object lost or fewer than two fingertips touch for a
+whole period; ``truncated`` at ``duration``. Faults raise: :class:`HardwareConnectionError` when
+the server does not answer (after retries) or restarted, :class:`HardwareError` for a refused
+command (the watchdog's safe state, a late command); the next ``reset`` starts afresh.
+
+``make_env(spawn="sim", ...)`` starts a sim server on a free loopback port as a child process
+(stopped with the env): one command for a loopback run, ``torchrl-energy train env=hardware_sim``.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import os
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Binary, Bounded, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from envs.hardware.client import (
+    HardwareClient,
+    HardwareConnectionError,
+    HardwareError,
+    SessionLost,
+)
+from envs.hardware.hands import load_hand
+from torchrl_energy.motion import NominalMotion
+
+__all__ = ["HardwareHandEnv", "SimServerProcess", "make_env"]
+
+PRIVILEGED_SHAPES = {
+    "object_position": lambda w, f: (3,),
+    "object_orientation": lambda w, f: (4,),
+    "object_linear_velocity": lambda w, f: (3,),
+    "object_angular_velocity": lambda w, f: (3,),
+    "object_trajectory": lambda w, f: (w, 3),
+    "contact_position": lambda w, f: (w, f, 3),
+    "mass": lambda w, f: (1,),
+    "slip": lambda w, f: (1,),
+}
+
+
+class HardwareHandEnv(EnvBase):
+    """A hand behind a hand server, batch size () (see the module docstring).
+
+    Args:
+        address: the server's endpoint.
+        hand: hand description (name or YAML path); must be the one the server serves.
+        mass: the object's known mass (kg), reported as ``("privileged", "mass")`` when the
+            server does not measure it; evaluation only, the method never sees it.
+        motion: the trial's nominal motion (carried as ``env.motion``, as the sim env does).
+        duration: episode length, s (``truncated`` after it).
+        seed: sent with the next reset (a simulator seeds itself; a real hand ignores it).
+        timeout, reset_timeout, retries: client timeouts (s) and resends.
+        command_validity: a command must reach the server within this many seconds of the
+            observation it answers (its ``deadline``); default: the server's grace on a real-time
+            server, no deadline on a lock-step one.
+    """
+
+    batch_locked = True
+
+    def __init__(
+        self,
+        address: str = "tcp://127.0.0.1:5555",
+        hand: str = "shadow",
+        mass: float | None = None,
+        motion: str | NominalMotion = "z_lift",
+        duration: float = 25.0,
+        seed: int | None = None,
+        timeout: float = 2.0,
+        reset_timeout: float = 30.0,
+        retries: int = 2,
+        command_validity: float | None = None,
+        dtype: torch.dtype = torch.float32,
+        device: str | torch.device = "cpu",
+    ):
+        super().__init__(device=device, batch_size=torch.Size([]))
+        self.description = load_hand(hand)
+        self.kinematics = self.description.kinematics()
+        self.motion = motion if isinstance(motion, NominalMotion) else NominalMotion(motion)
+        self.duration = float(duration)
+        self.known_mass = mass
+        self.dtype = dtype
+        self.client = HardwareClient(address, timeout, reset_timeout, retries)
+        welcome = self.client.connect()
+        self._check_welcome(welcome)
+        timing = welcome["timing"]
+        self.window = int(timing["window"])
+        self.control_period = float(timing["control_period"])
+        self.n_fingers = self.description.num_fingers
+        self.realtime = bool(welcome["mode"]["realtime"])
+        grace = float(welcome["mode"]["grace"])
+        self.command_validity = command_validity or (grace if self.realtime else None)
+        self.served_privileged = list(welcome["privileged"])
+        self._seed = seed
+        self._steps = 0
+        self._held_time = 0.0
+        self._stamp = 0.0
+        self._make_specs(welcome["limits"])
+
+    def _check_welcome(self, welcome: dict) -> None:
+        served = welcome["hand"]
+        if served.get("digest") != self.description.digest():
+            raise HardwareError(
+                "hand",
+                f"the server at {self.client.address} serves hand {served.get('name')!r} "
+                f"(digest {served.get('digest')}), this env was configured for "
+                f"{self.description.name!r} ({self.description.digest()}): pass the server's "
+                "hand description (hand=...)",
+            )
+
+    def _make_specs(self, limits: dict) -> None:
+        w, f, nj, dt = self.window, self.n_fingers, self.description.num_joints, self.dtype
+
+        def real(*shape):
+            return Unbounded(shape=shape, dtype=dt)
+
+        v, om = limits["max_linear_velocity"], limits["max_angular_velocity"]
+        lo = torch.tensor([-v] * 3 + [-om] * 3 + [0.0], dtype=dt)
+        hi = torch.tensor([v] * 3 + [om] * 3 + [limits["max_grasp_force"]], dtype=dt)
+        self.action_spec = Bounded(low=lo, high=hi, shape=(7,), dtype=dt)
+        privileged = {k: real(*shape(w, f)) for k, shape in PRIVILEGED_SHAPES.items()}
+        privileged["grasp_duration"] = real(1)
+        self.observation_spec = Composite(
+            tactile=Composite(
+                force=real(w, f, 3),
+                position=real(w, f, 3),
+                contact=Binary(n=f, shape=(w, f), dtype=torch.bool),
+                time=real(w),
+            ),
+            proprio=Composite(qpos=real(nj)),
+            privileged=Composite(**privileged),
+        )
+        self.reward_spec = Unbounded(shape=(1,), dtype=dt)
+        self.done_spec = Composite(
+            done=Binary(n=1, shape=(1,), dtype=torch.bool),
+            terminated=Binary(n=1, shape=(1,), dtype=torch.bool),
+            truncated=Binary(n=1, shape=(1,), dtype=torch.bool),
+        )
+
+    # --- EnvBase API ---
+    def _set_seed(self, seed: int | None) -> None:
+        self._seed = seed
+
+    def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
+        seed, self._seed = self._seed, None  # seeds the server once, as set_seed seeds a sim
+        try:
+            obs = self.client.reset(seed)
+        except SessionLost:
+            self._check_welcome(self.client.connect())  # the server restarted: a new session
+            obs = self.client.reset(seed)
+        self._steps = 0
+        self._held_time = 0.0
+        out = self._observation(obs)
+        out.update(self._done(False, False))
+        return out
+
+    def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        a = tensordict.get("action").detach().to("cpu", torch.float64).numpy().reshape(-1)
+        if a.shape != (7,) or not np.isfinite(a).all():
+            raise ValueError(
+                f"action must be 7 finite numbers [v (3), omega (3), F* (1)], got {a.tolist()}; "
+                "check the policy writing 'action'"
+            )
+        spec = self.action_spec.space
+        a = np.clip(a, spec.low.double().numpy(), spec.high.double().numpy())
+        deadline = self._stamp + self.command_validity if self.command_validity else None
+        obs = self.client.command(self._steps, a[:6], grasp_force=a[6], deadline=deadline)
+        self._steps += 1
+        contact = np.asarray(obs["contact"], dtype=bool)
+        lost = bool(obs["status"]["lost"]) or bool((contact.sum(-1) < 2).all())
+        if not lost:
+            self._held_time = self._steps * self.control_period
+        truncated = not lost and self._steps * self.control_period >= self.duration - 1e-9
+        out = self._observation(obs)
+        out.set("reward", torch.zeros(1, dtype=self.dtype, device=self.device))
+        out.update(self._done(lost, truncated))
+        return out
+
+    # --- helpers ---
+    def _done(self, terminated: bool, truncated: bool) -> dict[str, torch.Tensor]:
+        def flag(b):
+            return torch.tensor([b], dtype=torch.bool, device=self.device)
+
+        return {
+            "done": flag(terminated or truncated),
+            "terminated": flag(terminated),
+            "truncated": flag(truncated),
+        }
+
+    def _observation(self, obs: dict) -> TensorDict:
+        w, f = self.window, self.n_fingers
+        got = tuple(obs["force"].shape[:2])
+        if got != (w, f) or obs["qpos"].shape != (w, self.description.num_joints):
+            raise HardwareError(
+                "malformed",
+                f"observation window {got} / joints {obs['qpos'].shape} do not match the "
+                f"announced window {w} x {f} fingers x {self.description.num_joints} joints",
+            )
+        self._stamp = float(obs["stamp"])
+
+        def d64(x):
+            return torch.as_tensor(np.asarray(x), dtype=torch.float64)
+
+        force, position = self.kinematics.to_world(
+            d64(obs["qpos"]), d64(obs["force"]), d64(obs["location"]),
+            d64(obs["base_position"]), d64(obs["base_quaternion"]),
+        )  # fmt: skip
+
+        def t(x):
+            return torch.as_tensor(x, device=self.device).to(self.dtype)
+
+        served = obs.get("privileged") or {}
+        privileged = {}
+        for key, shape in PRIVILEGED_SHAPES.items():
+            value = served.get(key)
+            if value is None and key == "mass" and self.known_mass is not None:
+                value = [self.known_mass]
+            value = np.full(shape(w, f), np.nan) if value is None else np.asarray(value, float)
+            privileged[key] = t(value.reshape(shape(w, f)))
+        privileged["grasp_duration"] = t([self._held_time])
+        return TensorDict(
+            {
+                "tactile": {
+                    "force": t(force),
+                    "position": t(position),
+                    "contact": torch.as_tensor(np.asarray(obs["contact"], dtype=bool),
+                                               device=self.device),  # fmt: skip
+                    "time": t(np.asarray(obs["time"], float)),
+                },
+                "proprio": {"qpos": t(np.asarray(obs["qpos"][-1], float))},
+                "privileged": privileged,
+            },
+            batch_size=(),
+            device=self.device,
+        )
+
+    def close(self, *, raise_if_closed: bool = True) -> None:
+        if getattr(self, "client", None) is not None:
+            self.client.close()
+        server = getattr(self, "server_process", None)
+        if server is not None:
+            server.stop()
+        super().close(raise_if_closed=raise_if_closed)
+
+    def __repr__(self) -> str:
+        return (
+            f"{type(self).__name__}(address={self.client.address}, hand={self.description.name}, "
+            f"window={self.window}, fingers={self.n_fingers}, realtime={self.realtime})"
+        )
+
+
+class SimServerProcess:
+    """A sim hand server in a child process on a free loopback port (``endpoint``)."""
+
+    def __init__(self, args: list[str], startup_timeout: float = 120.0):
+        cmd = [sys.executable, "-m", "envs.hardware.server", "sim",
+               "--address", "tcp://127.0.0.1:*", *args]  # fmt: skip
+        env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "disable"))
+        root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+        env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
+        self.proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
+        )
+        line: list[str] = []
+        reader = threading.Thread(target=lambda: line.append(self.proc.stdout.readline()))
+        reader.start()
+        reader.join(startup_timeout)
+        if not line or " on " not in line[0]:
+            self.stop()
+            err = self.proc.stderr.read() if self.proc.stderr else ""
+            raise HardwareConnectionError(
+                f"the sim server did not start within {startup_timeout:g} s: {err.strip()[-500:]}"
+            )
+        self.endpoint = line[0].strip().rsplit(" on ", 1)[1]
+        atexit.register(self.stop)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.terminate()
+            try:
+                self.proc.wait(5)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+
+
+def make_env(
+    address: str = "tcp://127.0.0.1:5555",
+    hand: str = "shadow",
+    mass: float | None = None,
+    motion: str | NominalMotion = "z_lift",
+    duration: float = 25.0,
+    seed: int | None = None,
+    sensor: str | None = None,
+    spawn: str | None = None,
+    server_args: list[str] | None = None,
+    **kwargs,
+) -> HardwareHandEnv:
+    """Factory for :class:`HardwareHandEnv` (the ``env.factory`` of ``recipes/env/hardware*``).
+
+    ``spawn="sim"`` starts a sim server first (object ``mass``, fingertip ``sensor`` preset,
+    ``server_args`` extra ``serve sim`` options) and connects to it; otherwise ``sensor`` is the
+    hand's business and is ignored.
+    """
+    process = None
+    if spawn is not None:
+        if spawn != "sim":
+            raise ValueError(f"spawn must be 'sim' or None, got {spawn!r}")
+        args = ["--mass", f"{mass if mass is not None else 0.9:g}",
+                "--sensor", sensor or "ideal", *(server_args or [])]  # fmt: skip
+        process = SimServerProcess(args)
+        address = process.endpoint
+    if mass is not None and not (math.isfinite(mass) and mass > 0):
+        raise ValueError(f"mass must be a positive number of kg, got {mass!r}")
+    try:
+        env = HardwareHandEnv(address=address, hand=hand, mass=mass, motion=motion,
+                              duration=duration, seed=seed, **kwargs)  # fmt: skip
+    except BaseException:
+        if process is not None:
+            process.stop()
+        raise
+    env.server_process = process
+    return env

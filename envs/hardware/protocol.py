@@ -1,0 +1,249 @@
+"""The hand protocol: versioned msgpack messages over ZeroMQ (specification: ``PROTOCOL.md``).
+
+Every message is one msgpack map with at least ``v`` (protocol version) and ``type``. Arrays travel
+as ``{"nd": [dtype, shape], "b": raw little-endian bytes}``. This module encodes, decodes and
+validates messages; it knows nothing of sockets (``client.py``, ``server.py``).
+
+Validation is strict and total: :func:`decode` either returns a message whose fields have the
+declared types and shapes, or raises :class:`ProtocolError` with a machine-readable ``code`` and a
+message naming the field. Nothing a peer sends can raise anything else.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import msgpack
+import numpy as np
+
+__all__ = [
+    "MAX_MESSAGE_BYTES",
+    "PROTOCOL_VERSION",
+    "ErrorCode",
+    "ProtocolError",
+    "decode",
+    "encode",
+    "error_message",
+]
+
+PROTOCOL_VERSION = 1
+# an observation window of a 5-finger hand at 1 kHz is ~60 KiB; anything above this is refused
+MAX_MESSAGE_BYTES = 1 << 20
+_DTYPES = {"f8": np.float64, "f4": np.float32, "i8": np.int64, "i4": np.int32, "b1": np.bool_}
+_MAX_DIMS = 4
+_MAX_ELEMENTS = 1 << 17
+
+
+class ErrorCode:
+    """``code`` of an ``error`` reply."""
+
+    MALFORMED = "malformed"  # not msgpack, not a map, missing or ill-typed field
+    TOO_LARGE = "too_large"  # over MAX_MESSAGE_BYTES
+    VERSION = "version"  # wrong protocol version
+    UNKNOWN_TYPE = "unknown_type"
+    NO_SESSION = "no_session"  # no hello yet, or another client took the hand over
+    NOT_RUNNING = "not_running"  # command before reset, or after the episode ended
+    OUT_OF_ORDER = "out_of_order"  # seq not above the last one
+    LATE = "late"  # past its deadline (real-time servers): not applied
+    SAFE_STATE = "safe_state"  # the watchdog put the hand in its safe state: reset to resume
+    END_OF_RECORDING = "end_of_recording"  # replay server: nothing more recorded
+    INTERNAL = "internal"  # the server failed on a valid message (a bug: please report)
+
+
+class ProtocolError(Exception):
+    """A message violates the protocol; ``code`` is an :class:`ErrorCode` value."""
+
+    def __init__(self, code: str, message: str):
+        super().__init__(f"[{code}] {message}")
+        self.code = code
+        self.message = message
+
+
+# --- arrays ---
+def _pack_default(obj):
+    if isinstance(obj, np.ndarray):
+        kind = {np.dtype(v): k for k, v in _DTYPES.items()}.get(obj.dtype)
+        if kind is None:
+            raise TypeError(f"cannot send arrays of dtype {obj.dtype}")
+        return {"nd": [kind, list(obj.shape)], "b": np.ascontiguousarray(obj).astype(
+            obj.dtype.newbyteorder("<"), copy=False).tobytes()}  # fmt: skip
+    if isinstance(obj, np.generic):
+        return obj.item()
+    raise TypeError(f"cannot encode {type(obj).__name__}")
+
+
+def _unpack_array(d: dict, field: str) -> np.ndarray:
+    spec, raw = d.get("nd"), d.get("b")
+    if (
+        not isinstance(spec, list)
+        or len(spec) != 2
+        or spec[0] not in _DTYPES
+        or not isinstance(spec[1], list)
+        or len(spec[1]) > _MAX_DIMS
+        or not all(isinstance(n, int) and 0 <= n <= _MAX_ELEMENTS for n in spec[1])
+        or not isinstance(raw, bytes)
+    ):
+        raise ProtocolError(ErrorCode.MALFORMED, f"field {field!r}: not a valid array")
+    dtype = np.dtype(_DTYPES[spec[0]]).newbyteorder("<")
+    count = math.prod(spec[1])
+    if count > _MAX_ELEMENTS or len(raw) != count * dtype.itemsize:
+        raise ProtocolError(
+            ErrorCode.MALFORMED,
+            f"field {field!r}: {len(raw)} bytes do not hold a {spec[0]} array of shape {spec[1]}",
+        )
+    return np.frombuffer(raw, dtype=dtype).reshape(spec[1]).astype(_DTYPES[spec[0]])
+
+
+def encode(msg: dict) -> bytes:
+    """One message -> bytes (``v`` is added)."""
+    return msgpack.packb({"v": PROTOCOL_VERSION, **msg}, default=_pack_default, use_bin_type=True)
+
+
+def error_message(code: str, message: str, ref: int | None = None) -> dict:
+    return {"type": "error", "code": code, "message": message, "ref": ref}
+
+
+# --- schemas: field -> kind; kinds: int, float, str, bool, map, list, any, ("array", dims) ---
+# dims: a tuple of sizes (None = any); arrays must be finite unless the field allows NaN
+_SCHEMAS: dict[str, dict[str, Any]] = {
+    # client -> server
+    "hello": {"client": "str"},
+    "reset": {"seq": "int", "seed": "int?"},
+    "command": {
+        "seq": "int",
+        "step": "int",
+        "deadline": "float?",
+        "velocity": ("array", (6,)),
+        "grasp_force": "float?",
+        "finger_forces": ("array?", (None,)),
+    },
+    "bye": {},
+    # server -> client
+    "welcome": {"session": "str", "server": "str", "hand": "map", "timing": "map",
+                "limits": "map", "privileged": "list", "mode": "map"},  # fmt: skip
+    "observation": {
+        "seq": "int",
+        "step": "int",
+        "stamp": "float",
+        "time": ("array", (None,)),
+        "force": ("array", (None, None, 3)),
+        "location": ("array", (None, None, 3)),
+        "contact": ("array", (None, None)),
+        "qpos": ("array", (None, None)),
+        "qvel": ("array", (None, None)),
+        "base_position": ("array", (None, 3)),
+        "base_quaternion": ("array", (None, 4)),
+        "applied": "map",
+        "status": "map",
+        "privileged": "map?",
+    },
+    "error": {"code": "str", "message": "str", "ref": "int?"},
+    "goodbye": {},
+}
+REQUESTS = ("hello", "reset", "command", "bye")
+
+
+def _check_field(msg: dict, name: str, kind, mtype: str) -> Any:
+    optional = isinstance(kind, str) and kind.endswith("?")
+    if isinstance(kind, tuple):
+        optional = kind[0].endswith("?")
+    value = msg.get(name)
+    if value is None:
+        if optional:
+            return None
+        raise ProtocolError(ErrorCode.MALFORMED, f"{mtype}: missing field {name!r}")
+    base = (kind[0] if isinstance(kind, tuple) else kind).rstrip("?")
+    if base == "array":
+        if not isinstance(value, dict):
+            raise ProtocolError(ErrorCode.MALFORMED, f"{mtype}: field {name!r} must be an array")
+        arr = _unpack_array(value, name)
+        dims = kind[1]
+        if arr.ndim != len(dims) or any(d is not None and d != n for d, n in zip(dims, arr.shape)):
+            raise ProtocolError(
+                ErrorCode.MALFORMED,
+                f"{mtype}: field {name!r} has shape {list(arr.shape)}, expected {list(dims)}",
+            )
+        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+            raise ProtocolError(
+                ErrorCode.MALFORMED,
+                f"{mtype}: field {name!r} has {int((~np.isfinite(arr)).sum())} non-finite entries",
+            )
+        return arr
+    checks = {
+        "int": lambda v: isinstance(v, int) and not isinstance(v, bool) and abs(v) < 2**62,
+        "float": lambda v: isinstance(v, int | float) and not isinstance(v, bool)
+        and math.isfinite(v),
+        "str": lambda v: isinstance(v, str) and len(v) <= 256,
+        "bool": lambda v: isinstance(v, bool),
+        "map": lambda v: isinstance(v, dict),
+        "list": lambda v: isinstance(v, list),
+    }  # fmt: skip
+    if not checks[base](value):
+        raise ProtocolError(
+            ErrorCode.MALFORMED, f"{mtype}: field {name!r} must be a finite {base}, got {value!r}"
+        )
+    return float(value) if base == "float" else value
+
+
+def _decode_nested(value, path: str):
+    """Arrays inside maps (``privileged``, ``applied``): decoded, finite-checked."""
+    if isinstance(value, dict):
+        if "nd" in value and "b" in value:
+            return _unpack_array(value, path)
+        return {str(k): _decode_nested(v, f"{path}.{k}") for k, v in value.items()}
+    return value
+
+
+def decode(data: bytes, expect: tuple[str, ...] | None = None) -> dict:
+    """Bytes -> a validated message (arrays as numpy).
+
+    Args:
+        expect: the message types acceptable here (e.g. :data:`REQUESTS` on a server).
+
+    Raises:
+        ProtocolError: anything malformed, oversized, of another version or unexpected type.
+    """
+    if not isinstance(data, bytes | bytearray | memoryview):
+        raise ProtocolError(ErrorCode.MALFORMED, "message is not bytes")
+    if len(data) > MAX_MESSAGE_BYTES:
+        raise ProtocolError(
+            ErrorCode.TOO_LARGE, f"message of {len(data)} bytes exceeds {MAX_MESSAGE_BYTES}"
+        )
+    try:
+        msg = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception as e:  # noqa: BLE001 - msgpack raises many types on garbage
+        raise ProtocolError(ErrorCode.MALFORMED, f"not msgpack ({type(e).__name__})") from None
+    if not isinstance(msg, dict):
+        raise ProtocolError(ErrorCode.MALFORMED, "message is not a map")
+    version = msg.get("v")
+    if version != PROTOCOL_VERSION:
+        raise ProtocolError(
+            ErrorCode.VERSION,
+            f"protocol version {version!r}, this side speaks {PROTOCOL_VERSION}: update the "
+            "older of client and server",
+        )
+    mtype = msg.get("type")
+    if not isinstance(mtype, str) or mtype not in _SCHEMAS:
+        raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unknown message type {mtype!r}")
+    if expect is not None and mtype not in expect:
+        raise ProtocolError(
+            ErrorCode.UNKNOWN_TYPE, f"message type {mtype!r} not accepted here (want {expect})"
+        )
+    out = {"v": version, "type": mtype}
+    for name, kind in _SCHEMAS[mtype].items():
+        value = _check_field(msg, name, kind, mtype)
+        if isinstance(value, dict):
+            try:
+                value = _decode_nested(value, name)
+            except ProtocolError:
+                raise
+            except Exception as e:  # noqa: BLE001
+                raise ProtocolError(ErrorCode.MALFORMED, f"field {name!r}: {e}") from None
+        out[name] = value
+    if mtype == "command":
+        if (out["grasp_force"] is None) == (out["finger_forces"] is None):
+            raise ProtocolError(
+                ErrorCode.MALFORMED, "command: give exactly one of 'grasp_force', 'finger_forces'"
+            )
+    return out
