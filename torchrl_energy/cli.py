@@ -5,6 +5,7 @@
     torchrl-energy sweep task=zlift_900g,yrotate_900g seed=0,1,2 [hydra/launcher=submitit_slurm]
     torchrl-energy eval RUN_DIR [--trials 3]                     # learned controller, no learning
     torchrl-energy plot RUN_DIR [RUN_DIR ...] [--out PNG]        # overlay runs (median, IQR)
+    torchrl-energy serve sim|replay [...]                        # a hand server (--help)
 
 Recipes live in ``recipes/`` (groups env, task, method, model, planner); ``torchrl-energy train
 --help-recipes`` lists the choices.
@@ -19,6 +20,8 @@ import sys
 from pathlib import Path
 
 __all__ = ["main"]
+
+SERVER_MODULE = "envs.hardware.server"
 
 
 def _train(overrides: list[str]) -> int:
@@ -129,7 +132,13 @@ def main(argv: list[str] | None = None) -> int:
         return _eval(rest)
     if cmd == "plot":
         return _plot(rest)
-    print(f"error: unknown command {cmd!r}; use train, sweep, eval or plot", file=sys.stderr)
+    if cmd == "serve":
+        # by name, as env.factory: this package never imports an env implementation
+        import importlib
+
+        return importlib.import_module(SERVER_MODULE).main(rest)
+    print(f"error: unknown command {cmd!r}; use train, sweep, eval, plot or serve",
+          file=sys.stderr)  # fmt: skip
     return 2
 
 

@@ -78,7 +78,6 @@ class HandKinematics:
         dtype: torch.dtype = torch.float64,
     ):
         import mujoco
-        import pytorch_kinematics as pk
 
         _patch_pk()
         text = mjcf

@@ -23,6 +23,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
+import math
 import os
 import statistics
 import time
@@ -248,10 +249,11 @@ class LearningRun:
             "interaction_time": round(self.interaction, 3),
             "mass_estimate_mean": round(float(masses.mean()), 4) if len(masses) else None,
             "mass_estimate_final": round(ref, 4),
-            "true_mass": true,
-            "mass_rel_err": round(abs(ref - true) / true, 4) if ref > 0 else None,
+            "true_mass": _finite(true, 6),
+            "mass_rel_err": _finite(abs(ref - true) / true, 4) if ref > 0 else None,
             "mean_force": round(float(traj["action"][:, 6].mean()), 3),
-            "max_slip_mm": round(float(nxt["privileged", "slip"].max()), 3),
+            # a real hand may not measure slip (NaN): None in the metrics, not NaN
+            "max_slip_mm": _finite(float(nxt["privileged", "slip"].max()), 3),
             "model_nll": round(fit["nll_per_point"], 4) if "nll_per_point" in fit else None,
             "model_points": fit.get("points"),
             "planner_latency_ms_p50": (
@@ -352,12 +354,17 @@ class LearningRun:
                               title=self.cfg.run_name)  # fmt: skip
         if self.recorder is not None:
             self.recorder.close()
+        self.env.close()  # a hardware env says goodbye and stops a server it started
         wall = time.perf_counter() - start
         self.echo(
             f"{self.trial} trials, {self.interaction:.1f} s of interaction, {wall:.1f} s wall"
         )
         self.echo(f"outputs in {self.dir}/: metrics.jsonl, learning.png, recording.rrd")
         return self.metrics
+
+
+def _finite(x: float, digits: int) -> float | None:
+    return round(x, digits) if math.isfinite(x) else None
 
 
 def _clip_states(data: TensorDictBase, q: float, key=("energy", "state")) -> TensorDictBase:

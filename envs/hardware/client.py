@@ -89,7 +89,7 @@ class HardwareClient:
         raw = encode(msg)
         seq = msg.get("seq")
         tries = self.retries + 1
-        for attempt in range(tries):
+        for _ in range(tries):
             self._sock.send(raw)
             deadline = time.monotonic() + timeout
             while (left := deadline - time.monotonic()) > 0:

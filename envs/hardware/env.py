@@ -245,8 +245,9 @@ class HardwareHandEnv(EnvBase):
                 "tactile": {
                     "force": t(force),
                     "position": t(position),
-                    "contact": torch.as_tensor(np.asarray(obs["contact"], dtype=bool),
-                                               device=self.device),  # fmt: skip
+                    "contact": torch.as_tensor(
+                        np.asarray(obs["contact"], dtype=bool), device=self.device
+                    ),  # fmt: skip
                     "time": t(np.asarray(obs["time"], float)),
                 },
                 "proprio": {"qpos": t(np.asarray(obs["qpos"][-1], float))},

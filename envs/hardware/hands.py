@@ -53,9 +53,7 @@ class HandDescription:
         return Path(self.mjcf).read_text()
 
     def kinematics(self, **kwargs) -> HandKinematics:
-        return HandKinematics(
-            self.mjcf_text(), self.root, self.fingertips, self.joints, **kwargs
-        )
+        return HandKinematics(self.mjcf_text(), self.root, self.fingertips, self.joints, **kwargs)
 
     def digest(self) -> str:
         """Short hash of name, root, fingertips and joint order (what both sides must share)."""

@@ -120,8 +120,15 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
     },
     "bye": {},
     # server -> client
-    "welcome": {"session": "str", "server": "str", "hand": "map", "timing": "map",
-                "limits": "map", "privileged": "list", "mode": "map"},  # fmt: skip
+    "welcome": {
+        "session": "str",
+        "server": "str",
+        "hand": "map",
+        "timing": "map",
+        "limits": "map",
+        "privileged": "list",
+        "mode": "map",
+    },  # fmt: skip
     "observation": {
         "seq": "int",
         "step": "int",
@@ -159,7 +166,9 @@ def _check_field(msg: dict, name: str, kind, mtype: str) -> Any:
             raise ProtocolError(ErrorCode.MALFORMED, f"{mtype}: field {name!r} must be an array")
         arr = _unpack_array(value, name)
         dims = kind[1]
-        if arr.ndim != len(dims) or any(d is not None and d != n for d, n in zip(dims, arr.shape)):
+        if arr.ndim != len(dims) or any(
+            d is not None and d != n for d, n in zip(dims, arr.shape, strict=True)
+        ):
             raise ProtocolError(
                 ErrorCode.MALFORMED,
                 f"{mtype}: field {name!r} has shape {list(arr.shape)}, expected {list(dims)}",

@@ -228,8 +228,8 @@ class ReplayBackend:
     def reset(self, seed: int | None) -> dict:
         if self._next_episode >= len(self.episodes):
             if not self.loop:
-                raise ProtocolError(ErrorCode.END_OF_RECORDING,
-                                    f"all {len(self.episodes)} recorded episodes played")  # fmt: skip
+                played = len(self.episodes)
+                raise ProtocolError(ErrorCode.END_OF_RECORDING, f"all {played} episodes played")
             self._next_episode = 0
         self._episode = self.episodes[self._next_episode]
         self._next_episode += 1
@@ -258,7 +258,7 @@ class ReplayBackend:
 class HandServer:
     """Serves one hand to one client at a time (the latest ``hello`` takes the hand over)."""
 
-    def __init__(self, backend, cfg: ServerConfig | None = None, context: zmq.Context | None = None):
+    def __init__(self, backend, cfg: ServerConfig | None = None, context=None):
         self.backend = backend
         self.cfg = cfg or ServerConfig()
         backend.max_finger_force = self.cfg.max_finger_force
@@ -428,8 +428,10 @@ class HandServer:
         grasp, fingers = msg["grasp_force"], msg["finger_forces"]
         nf = self.backend.description.num_fingers
         if fingers is not None and fingers.shape != (nf,):
-            raise ProtocolError(ErrorCode.MALFORMED,
-                                f"command: 'finger_forces' needs {nf} values, got {fingers.shape}")
+            raise ProtocolError(
+                ErrorCode.MALFORMED,
+                f"command: 'finger_forces' needs {nf} values, got {fingers.shape}",
+            )
         clamped = bool((velocity != msg["velocity"]).any())
         if grasp is not None:
             clamped |= not 0 <= grasp <= cfg.max_grasp_force
@@ -452,7 +454,9 @@ class HandServer:
             self.state = "ended"
         missed, self.missed_periods = self.missed_periods, 0
         return self._observation(
-            msg["seq"], obs, {"velocity": velocity, "grasp_force": grasp, "clamped": clamped},
+            msg["seq"],
+            obs,
+            {"velocity": velocity, "grasp_force": grasp, "clamped": clamped},
             missed=missed,
         )
 
@@ -509,12 +513,15 @@ class HandServer:
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="torchrl-energy serve",
-        description="Serve a hand over the torchrl-energy hand protocol (envs/hardware/PROTOCOL.md).",
+        description="Serve a hand over the hand protocol (envs/hardware/PROTOCOL.md).",
     )
     p.add_argument("backend", choices=("sim", "replay"))
     p.add_argument("recording", nargs="?", help="replay: the recording to play back")
-    p.add_argument("--address", default="tcp://127.0.0.1:5555",
-                   help="endpoint to bind; tcp://127.0.0.1:* picks a free port")
+    p.add_argument(
+        "--address",
+        default="tcp://127.0.0.1:5555",
+        help="endpoint to bind; tcp://127.0.0.1:* picks a free port",
+    )
     p.add_argument("--mass", type=float, default=0.9, help="sim: object mass, kg")
     p.add_argument("--friction", type=float, default=None, help="sim: friction coefficient")
     p.add_argument("--sensor", default="ideal", choices=("ideal", "realistic"))
@@ -522,8 +529,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--sensor-rate", type=float, default=100.0, help="sim: Hz")
     p.add_argument("--realtime", action="store_true", help="run the hand's clock at wall time")
     p.add_argument("--speed", type=float, default=1.0, help="real-time factor with --realtime")
-    p.add_argument("--grace", type=float, default=0.5,
-                   help="s without commands before the safe state (--realtime)")
+    p.add_argument(
+        "--grace",
+        type=float,
+        default=0.5,
+        help="s without commands before the safe state (--realtime)",
+    )
     p.add_argument("--safe-state", default="hold", choices=("hold", "release"))
     p.add_argument("--safe-force", type=float, default=None)
     p.add_argument("--max-grasp-force", type=float, default=15.0)
@@ -544,8 +555,13 @@ def main(argv: list[str] | None = None) -> int:
             record_dir=args.record,
         )  # fmt: skip
         if args.backend == "sim":
-            backend = SimBackend(mass=args.mass, friction=args.friction, sensor=args.sensor,
-                                 control_rate=args.control_rate, sensor_rate=args.sensor_rate)
+            backend = SimBackend(
+                mass=args.mass,
+                friction=args.friction,
+                sensor=args.sensor,
+                control_rate=args.control_rate,
+                sensor_rate=args.sensor_rate,
+            )
         else:
             if not args.recording:
                 raise ValueError("replay needs the recording to play: serve replay FILE")
