@@ -11,8 +11,8 @@ import threading
 import time
 from pathlib import Path
 
-import mujoco
 import msgpack
+import mujoco
 import numpy as np
 import pytest
 import torch
@@ -138,7 +138,8 @@ def test_protocol_round_trip_and_rejections():
     cases = {
         ErrorCode.MALFORMED: [b"\xc1garbage", encode({**msg, "velocity": np.arange(5.0)}),
                               encode({**msg, "velocity": np.full(6, np.nan)}),
-                              encode({**msg, "seq": "3"}), encode({**msg, "finger_forces": np.ones(3)})],
+                              encode({**msg, "seq": "3"}),
+                              encode({**msg, "finger_forces": np.ones(3)})],
         ErrorCode.VERSION: [msgpack.packb({"v": 0, "type": "hello", "client": "x"})],
         ErrorCode.UNKNOWN_TYPE: [encode({"type": "launch"})],
         ErrorCode.TOO_LARGE: [b"\x00" * (2 << 20)],
@@ -200,7 +201,8 @@ def test_forces_are_clamped_to_the_limits(tmp_path):
 def test_fuzzed_malformed_messages_never_stop_the_server(tmp_path):
     rng = np.random.default_rng(0)
     valid = encode({"type": "command", "seq": 1, "step": 0, "deadline": None,
-                    "velocity": np.zeros(6), "grasp_force": 3.0, "finger_forces": None})  # fmt: skip
+                    "velocity": np.zeros(6), "grasp_force": 3.0,
+                    "finger_forces": None})  # fmt: skip
     with serving(record_dir=str(tmp_path)) as server:
         ctx = zmq.Context.instance()
         fuzz = ctx.socket(zmq.DEALER)
