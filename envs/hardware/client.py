@@ -72,6 +72,7 @@ class HardwareClient:
         self._sock = None
         self._seq = 0
         self.welcome: dict | None = None
+        self.last_exchange = (0.0, 0.0)  # (sent, reply received) of the last request, monotonic
         self._open()
 
     def _open(self) -> None:
@@ -90,6 +91,7 @@ class HardwareClient:
         seq = msg.get("seq")
         tries = self.retries + 1
         for _ in range(tries):
+            sent = time.monotonic()
             self._sock.send(raw)
             deadline = time.monotonic() + timeout
             while (left := deadline - time.monotonic()) > 0:
@@ -110,6 +112,7 @@ class HardwareClient:
                             f"lost; reset to start a new one ({reply['message']})"
                         )
                     raise HardwareError(reply["code"], reply["message"])
+                self.last_exchange = (sent, time.monotonic())
                 return reply
             self._open()  # a timed-out socket may hold a stale request: start afresh
         raise HardwareConnectionError(

@@ -187,6 +187,7 @@ class HardwareHandEnv(EnvBase):
         a = np.clip(a, spec.low.double().numpy(), spec.high.double().numpy())
         deadline = self._stamp + self.command_validity if self.command_validity else None
         obs = self.client.command(self._steps, a[:6], grasp_force=a[6], deadline=deadline)
+        self.last_observation = obs
         self._steps += 1
         contact = np.asarray(obs["contact"], dtype=bool)
         lost = bool(obs["status"]["lost"]) or bool((contact.sum(-1) < 2).all())

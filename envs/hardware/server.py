@@ -286,6 +286,7 @@ class HandServer:
         self._last_reply: bytes | None = None
         self._last_force = np.zeros(backend.description.num_fingers)
         self._last_command_at = 0.0
+        self._period_end = 0.0  # when the last period (commanded or held) ended, server clock
         self._next_hold_at = math.inf
         self.missed_periods = 0
         self.stats = {"requests": 0, "errors": 0, "steps": 0, "holds": 0, "safe_periods": 0}
@@ -402,7 +403,7 @@ class HandServer:
         self.missed_periods = 0
         self._last_force = np.asarray(obs["applied_finger_forces"], dtype=float)
         now = time.monotonic()
-        self._last_command_at = now
+        self._last_command_at = self._period_end = now
         self._next_hold_at = now + self.period
         return self._observation(msg["seq"], obs, None, reset=True)
 
@@ -443,13 +444,15 @@ class HandServer:
         self._last_force = np.minimum(obs["applied_finger_forces"], cfg.max_finger_force)
         self.step_index += 1
         self.stats["steps"] += 1
-        if cfg.realtime:  # the period lasts its real time
-            remaining = arrival + self.period - time.monotonic()
-            if remaining > 0:
-                time.sleep(remaining)
-        now = time.monotonic()
-        self._last_command_at = now
-        self._next_hold_at = now + self.period
+        # the hand's clock: this period ends one period after the last one ended (the command
+        # took effect when it arrived; the sim applies it from the period's start), whatever
+        # time the client took, so a client faster than the period sustains the full rate
+        end = max(self._period_end + self.period, arrival) if cfg.realtime else arrival
+        if cfg.realtime and (remaining := end - time.monotonic()) > 0:
+            time.sleep(remaining)
+        self._period_end = end
+        self._last_command_at = arrival
+        self._next_hold_at = end + self.period
         if obs["lost"]:
             self.state = "ended"
         missed, self.missed_periods = self.missed_periods, 0
@@ -458,9 +461,12 @@ class HandServer:
             obs,
             {"velocity": velocity, "grasp_force": grasp, "clamped": clamped},
             missed=missed,
+            received=arrival,
         )
 
-    def _observation(self, seq, obs, applied, reset=False, missed=0, internal=None) -> bytes:
+    def _observation(
+        self, seq, obs, applied, reset=False, missed=0, internal=None, received=None
+    ) -> bytes:
         forces = np.minimum(np.asarray(obs["applied_finger_forces"], dtype=float),
                             self.cfg.max_finger_force)  # fmt: skip
         applied = dict(applied or {"velocity": np.zeros(6), "grasp_force": None, "clamped": False})
@@ -472,7 +478,8 @@ class HandServer:
             "qvel": obs["qvel"], "base_position": obs["base_position"],
             "base_quaternion": obs["base_quaternion"], "applied": applied,
             "status": {"lost": bool(obs["lost"]), "reset": reset, "state": self.state,
-                       "missed_periods": missed, "internal": internal},
+                       "missed_periods": missed, "internal": internal,
+                       "received": received},
             "privileged": obs.get("privileged") or None,
         })  # fmt: skip
 
@@ -505,6 +512,7 @@ class HandServer:
             raw = self._observation(-1, obs, None, internal=kind)
             if self.recorder is not None:
                 self.recorder.internal(raw)
+            self._period_end = self._next_hold_at
             self._next_hold_at += self.period
             now = time.monotonic()
 
