@@ -30,87 +30,106 @@ TASKS = [f"{m}_{g}g" for g in (100, 500, 900) for m in ("zlift", "xzcircle", "yr
 TARGET = 25.0
 
 
-def summarize_runs(out: str, seeds: int, method: str = "energy_tactile") -> list[dict]:
-    """Per-pair summary of the run directories ``<out>/<task>_<method>_seed<k>``."""
-    pairs = []
+def load_runs(out: str, seeds: int, method: str = "energy_tactile") -> dict[str, list[list[dict]]]:
+    """Per pair, the metrics rows of each run directory ``<out>/<task>_<method>_seed<k>``."""
+    runs: dict[str, list[list[dict]]] = {}
     for task in TASKS:
-        times, errs, forces, found = [], [], [], 0
         for seed in range(seeds):
             path = os.path.join(out, f"{task}_{method}_seed{seed}", "metrics.jsonl")
             if not os.path.exists(path):
                 continue
             rows = [json.loads(line) for line in open(path) if line.strip()]
-            if not rows:
-                continue
-            found += 1
-            first = next(
-                (r["interaction_time"] for r in rows if r["grasp_duration"] >= TARGET - 1e-6),
-                math.inf,
-            )
-            times.append(first)
-            if rows[-1]["mass_rel_err"] is not None:
-                errs.append(rows[-1]["mass_rel_err"])
-            forces.append(rows[-1]["mean_force"])
-        if not found:
+            if rows:
+                runs.setdefault(task, []).append(rows)
+    return runs
+
+
+def first_target(rows: list[dict]) -> float:
+    """Interaction time at the end of the first trial that held the target (inf: never)."""
+    return next(
+        (r["interaction_time"] for r in rows if r["grasp_duration"] >= TARGET - 1e-6), math.inf
+    )
+
+
+def summarize(runs: dict[str, list[list[dict]]]) -> list[dict]:
+    """Per pair: runs, runs that reached a 25 s grasp, median interaction time to the first one
+    (a run that never got there counts as infinite), median final mass error and force."""
+    pairs = []
+    for task in TASKS:
+        if task not in runs:
             continue
+        times = [first_target(rows) for rows in runs[task]]
+        errs = [rows[-1]["mass_rel_err"] for rows in runs[task]
+                if rows[-1]["mass_rel_err"] is not None]  # fmt: skip
+        forces = [rows[-1]["mean_force"] for rows in runs[task]]
         med = statistics.median(times)
         pairs.append(
             {
                 "task": task,
-                "runs": found,
+                "runs": len(times),
                 "reached_25s": sum(t < math.inf for t in times),
                 "median_time_to_25s": None if math.isinf(med) else round(med, 1),
                 "median_final_mass_rel_err": round(statistics.median(errs), 4) if errs else None,
                 "median_final_force": round(statistics.median(forces), 2),
+                "final_force_iqr": [round(float(x), 2) for x in _quartiles(forces)],
             }
         )
     return pairs
 
 
-def plot_study(out: str, seeds: int, path: str, method: str = "energy_tactile") -> None:
+def summarize_runs(out: str, seeds: int, method: str = "energy_tactile") -> list[dict]:
+    """:func:`summarize` of the run directories under ``out``."""
+    return summarize(load_runs(out, seeds, method))
+
+
+def _quartiles(values: list[float]) -> tuple[float, float]:
+    import numpy as np
+
+    return tuple(np.percentile(values, [25, 75]))
+
+
+def _curves(runs: list[list[dict]], key: str):
+    """(median interaction time per trial, q1, median, q3 of ``key``) over runs; runs that
+    stopped early (they held) carry their last trial forward."""
+    import numpy as np
+
+    n = max(len(r) for r in runs)
+
+    def value(r, i, k):
+        x = r[min(i, len(r) - 1)]
+        if k == "mass_ratio":
+            return np.nan if not x["mass_estimate_final"] else x["mass_estimate_final"] / x[
+                "true_mass"]  # fmt: skip
+        return x[k]
+
+    t = np.median([[value(r, i, "interaction_time") for i in range(n)] for r in runs], 0)
+    v = np.array([[value(r, i, key) for i in range(n)] for r in runs], dtype=float)
+    q1, med, q3 = np.nanpercentile(v, [25, 50, 75], axis=0)
+    return t, q1, med, q3
+
+
+COLORS = {"100g": "tab:green", "500g": "tab:orange", "900g": "tab:red"}
+STYLES = {"zlift": "-", "xzcircle": "--", "yrotate": ":"}
+
+
+def plot_study(runs: dict[str, list[list[dict]]], path: str) -> None:
     """The paper's Fig. 5 panels: per pair the median over seeds (and IQR) of grasp duration,
     mass estimate / true mass and force vs trial, against the median interaction time."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    import numpy as np
 
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
-    colors = {"100g": "tab:green", "500g": "tab:orange", "900g": "tab:red"}
-    styles = {"zlift": "-", "xzcircle": "--", "yrotate": ":"}
     keys = (("grasp_duration", "grasp duration (s)"), ("mass_ratio", "mass estimate / true"),
             ("mean_force", "mean grasp force F* (N)"))  # fmt: skip
-    for task in TASKS:
-        runs = []
-        for seed in range(seeds):
-            path_m = os.path.join(out, f"{task}_{method}_seed{seed}", "metrics.jsonl")
-            if os.path.exists(path_m):
-                rows = [json.loads(line) for line in open(path_m) if line.strip()]
-                if rows:
-                    runs.append(rows)
-        if not runs:
-            continue
-        n = max(len(r) for r in runs)
-
-        # runs stop early once they hold: carry their last trial forward
-        def value(r, i, key):
-            x = r[min(i, len(r) - 1)]
-            if key == "mass_ratio":
-                return (
-                    np.nan
-                    if not x["mass_estimate_final"]
-                    else x["mass_estimate_final"] / x["true_mass"]
-                )
-            return x[key]
-
-        t = np.median([[value(r, i, "interaction_time") for i in range(n)] for r in runs], 0)
+    seeds = max((len(r) for r in runs.values()), default=0)
+    for task, task_runs in runs.items():
         motion, mass = task.split("_")
         for ax, (key, label) in zip(axes, keys, strict=True):
-            v = np.array([[value(r, i, key) for i in range(n)] for r in runs], dtype=float)
-            q1, med, q3 = np.nanpercentile(v, [25, 50, 75], axis=0)
-            ax.plot(t, med, styles[motion], color=colors[mass], label=task)
-            ax.fill_between(t, q1, q3, color=colors[mass], alpha=0.08)
+            t, q1, med, q3 = _curves(task_runs, key)
+            ax.plot(t, med, STYLES[motion], color=COLORS[mass], label=task)
+            ax.fill_between(t, q1, q3, color=COLORS[mass], alpha=0.08)
             ax.set_xlabel("interaction time (s)")
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
@@ -119,6 +138,71 @@ def plot_study(out: str, seeds: int, path: str, method: str = "energy_tactile") 
     axes[1].set_ylim(0.5, 1.5)
     axes[2].legend(fontsize=7, ncol=3)
     fig.suptitle(f"Learning from scratch, {seeds} runs per pair (median, IQR)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def plot_pairs(runs: dict[str, list[list[dict]]], path: str) -> None:
+    """One panel per pair (3 masses x 3 motions): grasp duration vs interaction time, median and
+    IQR band over the runs, with every run's curve faint behind."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(3, 3, figsize=(13, 10), sharex=True, sharey=True)
+    for i, mass in enumerate(("100g", "500g", "900g")):
+        for j, motion in enumerate(("zlift", "xzcircle", "yrotate")):
+            ax, task = axes[i, j], f"{motion}_{mass}"
+            ax.set_title(task, fontsize=10)
+            ax.axhline(TARGET, color="k", lw=0.8)
+            ax.axvline(120, color="gray", lw=0.8, ls="--")
+            ax.grid(alpha=0.3)
+            if task not in runs:
+                ax.text(0.5, 0.5, "no runs", transform=ax.transAxes, ha="center")
+                continue
+            for rows in runs[task]:
+                ax.plot([r["interaction_time"] for r in rows],
+                        [r["grasp_duration"] for r in rows], color=COLORS[mass], alpha=0.12,
+                        lw=0.8)  # fmt: skip
+            t, q1, med, q3 = _curves(runs[task], "grasp_duration")
+            ax.plot(t, med, color=COLORS[mass], lw=2)
+            ax.fill_between(t, q1, q3, color=COLORS[mass], alpha=0.25)
+            if i == 2:
+                ax.set_xlabel("interaction time (s)")
+            if j == 0:
+                ax.set_ylabel("grasp duration (s)")
+    fig.suptitle("Grasp duration per trial vs interaction time (median, IQR; faint: each run; "
+                 "dashed: 120 s)")  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def plot_forces(runs: dict[str, list[list[dict]]], path: str, least: dict | None = None) -> None:
+    """Learned force by condition: per pair the final trial's mean F* over runs (box), with the
+    least fixed force that holds the pair (``least``: task -> N, from fixed_force.py)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [t for t in TASKS if t in runs]
+    fig, ax = plt.subplots(figsize=(10, 4))
+    data = [[rows[-1]["mean_force"] for rows in runs[t]] for t in tasks]
+    box = ax.boxplot(data, patch_artist=True)
+    ax.set_xticks(range(1, len(tasks) + 1), tasks, rotation=30, fontsize=8)
+    for patch, t in zip(box["boxes"], tasks, strict=True):
+        patch.set_facecolor(COLORS[t.split("_")[1]])
+        patch.set_alpha(0.5)
+    if least:
+        xs = [i + 1 for i, t in enumerate(tasks) if t in least]
+        ax.scatter(xs, [least[t] for t in tasks if t in least], marker="_", s=400, color="k",
+                   label="least fixed force that holds 25 s")  # fmt: skip
+        ax.legend(fontsize=8)
+    ax.set_ylabel("learned F*, final trial (N)")
+    ax.grid(alpha=0.3, axis="y")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -166,12 +250,14 @@ def main(argv: list[str] | None = None) -> dict:
             cmd.append(f"hydra.launcher.n_jobs={args.jobs}")
         print(" ".join(cmd[2:]), flush=True)
         subprocess.run(cmd, check=True, env=dict(os.environ, MUJOCO_GL="disable"))
-    pairs = summarize_runs(args.out, seeds)
+    runs = load_runs(args.out, seeds)
+    pairs = summarize(runs)
     md = table(pairs)
     os.makedirs(args.out, exist_ok=True)
     with open(os.path.join(args.out, "study.md"), "w") as fh:
         fh.write(md)
-    plot_study(args.out, seeds, os.path.join(args.out, "study.png"))
+    plot_study(runs, os.path.join(args.out, "study.png"))
+    plot_pairs(runs, os.path.join(args.out, "study_pairs.png"))
     ok_time = sum(
         p["median_time_to_25s"] is not None and p["median_time_to_25s"] <= 120 for p in pairs
     )

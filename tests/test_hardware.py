@@ -198,6 +198,25 @@ def test_forces_are_clamped_to_the_limits(tmp_path):
     assert len(applied) == 5 and applied.max() <= 6.0 + 1e-12 and applied.min() >= 0
 
 
+def test_retries_get_the_same_reply_and_old_seqs_are_refused():
+    with serving() as server:
+        client = HardwareClient(server.endpoint)
+        client.connect()
+        client.reset(seed=0)
+        first = client.command(0, np.zeros(6), grasp_force=5.0)
+        steps_done = server.stats["steps"]
+        # the same seq again (a retry after a lost reply): the cached reply, no second period
+        client._seq -= 1
+        again = client.command(0, np.zeros(6), grasp_force=5.0)
+        assert server.stats["steps"] == steps_done
+        assert np.array_equal(again["force"], first["force"]) and again["seq"] == first["seq"]
+        client._seq -= 5
+        with pytest.raises(HardwareError, match="not above") as info:
+            client.command(1, np.zeros(6), grasp_force=5.0)
+        assert info.value.code == ErrorCode.OUT_OF_ORDER
+        client.close()
+
+
 def test_fuzzed_malformed_messages_never_stop_the_server(tmp_path):
     rng = np.random.default_rng(0)
     valid = encode({"type": "command", "seq": 1, "step": 0, "deadline": None,

@@ -277,7 +277,7 @@ class SimServerProcess:
     """A sim hand server in a child process on a free loopback port (``endpoint``)."""
 
     def __init__(self, args: list[str], startup_timeout: float = 120.0):
-        cmd = [sys.executable, "-m", "envs.hardware.server", "sim",
+        cmd = [sys.executable, "-m", "torchrl_energy.cli", "serve", "sim",
                "--address", "tcp://127.0.0.1:*", *args]  # fmt: skip
         env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "disable"))
         root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
