@@ -359,7 +359,10 @@ class LearningRun:
         self.echo(
             f"{self.trial} trials, {self.interaction:.1f} s of interaction, {wall:.1f} s wall"
         )
-        self.echo(f"outputs in {self.dir}/: metrics.jsonl, learning.png, recording.rrd")
+        outputs = ["metrics.jsonl", "checkpoint.pt"]
+        outputs += ["learning.png"] if self.cfg.log.plots else []
+        outputs += ["recording.rrd"] if self.cfg.log.rerun else []
+        self.echo(f"outputs in {self.dir}/: {', '.join(outputs)}")
         return self.metrics
 
 

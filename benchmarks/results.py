@@ -1,0 +1,340 @@
+"""Regenerate docs/RESULTS.md's tables and figures from the run directories and benchmark outputs.
+
+Three stages, each a superset of the next:
+
+    python benchmarks/results.py --rerun [--quick]   # run every benchmark and both sweeps first
+    python benchmarks/results.py --collect           # gather run dirs + outputs into docs/data
+    python benchmarks/results.py                     # render docs/RESULTS.md from docs/data
+
+``--rerun`` runs each benchmark (``benchmarks/<name>.py``; the study and comparison sweeps skip
+finished runs, so a rerun resumes them) and keeps its last output line, the JSON object, in
+``benchmarks/out/<name>.json``. ``--collect`` copies those, with the command and the machine, to
+``docs/data/bench/`` and gathers the metrics of every study and comparison run
+(``benchmarks/out/study``, ``benchmarks/out/comparison``) into ``docs/data/*_runs.json``: the
+published evidence, small enough to commit. Rendering rewrites the blocks between
+``<!-- BEGIN generated:KEY -->`` and ``<!-- END generated:KEY -->`` in RESULTS.md (the prose
+around them is written by hand) and the figures ``docs/study*.png``. The last output line is one
+JSON object naming what was regenerated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import math
+import os
+import platform
+import re
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT))
+
+import comparison  # noqa: E402
+import study  # noqa: E402
+
+ROW_KEYS = ("trial", "policy", "grasp_duration", "interaction_time", "mass_estimate_final",
+            "true_mass", "mass_rel_err", "mean_force", "max_slip_mm")  # fmt: skip
+# benchmark -> (arguments of the full run, arguments of --quick)
+BENCHMARKS = {
+    "fixed_force": ([], ["--quick"]),
+    "sim_speed": ([], ["--quick"]),
+    "mass_estimate": ([], ["--quick"]),
+    "model": ([], ["--quick"]),
+    "planner": ([], ["--quick"]),
+    "learning": (["--quick"], ["--quick"]),
+    "hardware_loop": ([], ["--quick"]),
+    "study": (["--seeds", "20"], ["--quick"]),
+    "comparison": ([], ["--quick"]),
+}
+
+
+def machine() -> str:
+    cpu = platform.processor() or platform.machine()
+    return (
+        f"{os.cpu_count()} cores ({cpu}), {platform.system()}, Python {platform.python_version()}"
+    )
+
+
+# --- stage 1: run ---
+def rerun(quick: bool, out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    for name, (full, fast) in BENCHMARKS.items():
+        args = fast if quick else full
+        cmd = [sys.executable, f"benchmarks/{name}.py", *args]
+        print(f"[results] {' '.join(cmd[1:])}", flush=True)
+        proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True,
+                              env=dict(os.environ, MUJOCO_GL="disable"))  # fmt: skip
+        lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
+        if proc.returncode != 0 or not lines:
+            print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+            raise SystemExit(f"[results] benchmarks/{name}.py failed (exit {proc.returncode})")
+        record = {"command": f"python benchmarks/{name}.py {' '.join(args)}".strip(),
+                  "date": datetime.date.today().isoformat(), "machine": machine(),
+                  "result": json.loads(lines[-1])}  # fmt: skip
+        (out / f"{name}.json").write_text(json.dumps(record, indent=1))
+
+
+# --- stage 2: collect ---
+def _trim(rows: list[dict]) -> list[dict]:
+    return [{k: r.get(k) for k in ROW_KEYS} for r in rows]
+
+
+def collect(out: Path, data: Path) -> dict:
+    data.mkdir(parents=True, exist_ok=True)
+    (data / "bench").mkdir(exist_ok=True)
+    found = {}
+    for name in BENCHMARKS:
+        src = out / f"{name}.json"
+        if src.exists():
+            record = json.loads(src.read_text())
+            if "result" not in record:  # a bare JSON line saved by hand
+                record = {"command": f"python benchmarks/{name}.py", "machine": machine(),
+                          "date": datetime.date.today().isoformat(), "result": record}  # fmt: skip
+            (data / "bench" / f"{name}.json").write_text(json.dumps(record, indent=1))
+            found[name] = True
+    runs = study.load_runs(str(out / "study"), seeds=1000)
+    if runs:
+        (data / "study_runs.json").write_text(json.dumps(
+            {"method": "energy_tactile",
+             "runs": {t: [_trim(r) for r in rs] for t, rs in runs.items()}}))  # fmt: skip
+        found["study_runs"] = sum(len(r) for r in runs.values())
+    comp = {}
+    for method in comparison.METHODS.split(","):
+        by_task = study.load_runs(str(out / "comparison"), seeds=1000, method=method)
+        if by_task:
+            comp[method] = {t: [_trim(r) for r in rs] for t, rs in by_task.items()}
+    if comp:
+        (data / "comparison_runs.json").write_text(json.dumps({"runs": comp}))
+        found["comparison_runs"] = sum(len(r) for m in comp.values() for r in m.values())
+    return found
+
+
+# --- stage 3: render ---
+def _pct(x) -> str:
+    return "-" if x is None else f"{x:.1%}"
+
+
+def render_study(data: Path, docs: Path) -> str:
+    src = json.loads((data / "study_runs.json").read_text())
+    runs = src["runs"]
+    pairs = study.summarize(runs)
+    seeds = max(len(r) for r in runs.values())
+    study.plot_study(runs, str(docs / "study.png"))
+    study.plot_pairs(runs, str(docs / "study_pairs.png"))
+    least = _least_holding_forces(data)
+    study.plot_forces(runs, str(docs / "study_forces.png"), least)
+    within = [p for p in pairs if p["median_time_to_25s"] is not None
+              and p["median_time_to_25s"] <= 120]  # fmt: skip
+    mass_ok = [p for p in pairs if p["median_final_mass_rel_err"] is not None
+               and p["median_final_mass_rel_err"] <= 0.15]  # fmt: skip
+    times = [p["median_time_to_25s"] for p in within]
+    reached = sum(p["reached_25s"] for p in pairs)
+    total = sum(p["runs"] for p in pairs)
+    lines = [f"{total} runs ({seeds} seeds per pair, energy_tactile).", "",
+             study.table(pairs).rstrip(), "",
+             f"- Median time to the first 25 s grasp <= 120 s of interaction: {len(within)} of "
+             f"{len(pairs)} pairs"
+             + (f" ({min(times):.1f}-{max(times):.1f} s)" if times else "")
+             + f" (paper: learns within two minutes; target 8 of 9); {reached} of {total} runs got "
+             "there.",
+             f"- Median final mass-estimate error <= 15%: {len(mass_ok)} of {len(pairs)} pairs "
+             "(paper: the estimates converge to the truth).",
+             "- Final learned force, median (IQR) per mass: " + "; ".join(
+                 f"{g}: " + ", ".join(f"{p['median_final_force']:.1f} "
+                                      f"({p['final_force_iqr'][0]:.1f}-{p['final_force_iqr'][1]:.1f})"
+                                      for p in pairs if p["task"].endswith(g))
+                 for g in ("100g", "500g", "900g")) + " N, Z-lift / XZ-circle / Y-rotate "
+             "(paper: forces converge to distinct ranges per condition).",
+             "", "![study](study.png)", "", "![per pair](study_pairs.png)", "",
+             "![learned force by condition](study_forces.png)"]  # fmt: skip
+    return "\n".join(lines)
+
+
+def _least_holding_forces(data: Path) -> dict:
+    path = data / "bench" / "fixed_force.json"
+    if not path.exists():
+        return {}
+    names = {"z_lift": "zlift", "xz_circle": "xzcircle", "y_rotate": "yrotate"}
+    out = {}
+    for p in json.loads(path.read_text())["result"]["pairs"]:
+        if p.get("hold_force") is not None:
+            out[f"{names[p['motion']]}_{round(p['mass'] * 1000)}g"] = p["hold_force"]
+    return out
+
+
+def comparison_table(runs: dict) -> tuple[str, dict]:
+    motions = list(comparison.TASKS)
+    table = {}
+    for method, by_task in runs.items():
+        for motion, task in comparison.TASKS.items():
+            if task in by_task:
+                finals = [comparison._final(r) for r in by_task[task]]
+                table.setdefault(method, {})[motion] = (statistics.median(finals), len(finals))
+    lines = [
+        "| method | " + " | ".join(motions) + " | seeds |",
+        "|---|" + "---|" * (len(motions) + 1),
+    ]
+    for method, row in table.items():
+        cells = [f"{row[m][0]:.1f} s" if m in row else "-" for m in motions]
+        seeds = max(n for _, n in row.values())
+        lines.append(f"| {method} | " + " | ".join(cells) + f" | {seeds} |")
+    return "\n".join(lines), table
+
+
+def render_comparison(data: Path) -> str:
+    runs = json.loads((data / "comparison_runs.json").read_text())["runs"]
+    md, table = comparison_table(runs)
+    ours, upper = table.get("energy_tactile", {}), table.get("interaction_observed", {})
+    feedback = {k: v for k, v in table.items() if k.startswith("feedback_ctrl")}
+    objective = table.get("object_observed", {})
+    within, beats_fb, beats_obj = [], [], []
+    for m in comparison.TASKS:
+        if m not in ours:
+            continue
+        o = ours[m][0]
+        if m in upper and o >= 0.9 * upper[m][0]:
+            within.append(m)
+        best = max((v[m][0] for v in feedback.values() if m in v), default=-math.inf)
+        if o > best:
+            beats_fb.append(m)
+        if m in objective and o > objective[m][0]:
+            beats_obj.append(m)
+    lines = [md, "",
+             "Final grasp duration = mean of a run's last 3 trials, median over seeds.", "",
+             f"- Energy-Tactile within 10% of Interaction-Observed's final duration: "
+             f"{len(within)} of 3 motions ({', '.join(within) or 'none'}).",
+             f"- Beats the best Feedback-Ctrl gain: {len(beats_fb)} of 3 "
+             f"({', '.join(beats_fb) or 'none'}); beats Object-Observed: {len(beats_obj)} of 3 "
+             f"({', '.join(beats_obj) or 'none'}) (target: each on at least 2 of 3)."]  # fmt: skip
+    return "\n".join(lines)
+
+
+HEADLINES = {
+    "fixed_force": [("force tracking error (static hold)", "force_tracking_error", "")],
+    "sim_speed": [("real-time factor, controlled trial", "realtime_factor", ""),
+                  ("real-time factor, bare mj_step", "bare_realtime_factor", ""),
+                  ("TorchRL env overhead", "env_overhead", "<= 1.5"),
+                  ("ParallelEnv of 2 speed-up", "parallel_speedup", ">= 1.6")],
+    "mass_estimate": [("slip / mass-error rank correlation", "slip_error_rank_corr", ">= 0.5")],
+    "model": [("exact GP RMSE ratio (ours / GP)", "exact_gp_rmse_ratio", "<= 1.1"),
+              ("exact GP predict speed-up", "exact_gp_predict_speedup", ">= 20"),
+              ("moment matching vs Monte Carlo", "mm_vs_mc_rel_err", "< 0.05")],
+    "planner": [("CEM p50 / p99 (ms)", ("cem_p50_ms", "cem_p99_ms"), ""),
+                ("gradient p50 / p99 (ms)", ("gradient_p50_ms", "gradient_p99_ms"), ""),
+                ("speed-up vs torchrl CEMPlanner", "speedup_vs_torchrl", ""),
+                ("cost ratio vs torchrl CEMPlanner", "cost_ratio_vs_torchrl", "<= 1")],
+    "learning": [("wall time of one learning run (s)", "wall_s_per_run", "< 60")],
+    "hardware_loop": [("sustained loop rate (Hz)", "rate_hz", ">= 100"),
+                      ("protocol round trip p99 (ms)", "p99_ms", "< 5"),
+                      ("force-limit violations", "force_limit_violations", "0")],
+}  # fmt: skip
+
+
+def render_headlines(data: Path) -> str:
+    lines = ["| benchmark | figure | value | target | command | machine, date |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    for name, items in HEADLINES.items():
+        path = data / "bench" / f"{name}.json"
+        if not path.exists():
+            lines.append(f"| {name} | (not run) | | | `python benchmarks/{name}.py` | |")
+            continue
+        rec = json.loads(path.read_text())
+        res = rec["result"]
+        for label, key, target in items:
+            keys = key if isinstance(key, tuple) else (key,)
+            value = " / ".join(str(res.get(k)) for k in keys)
+            lines.append(f"| {name} | {label} | {value} | {target} | `{rec['command']}` | "
+                         f"{rec['machine']}, {rec['date']} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def render_hardware(data: Path) -> str:
+    path = data / "bench" / "hardware_loop.json"
+    if not path.exists():
+        return "(run `python benchmarks/hardware_loop.py`)"
+    rec = json.loads(path.read_text())
+    res = rec["result"]
+    rt, rtt = res["rate"], res["round_trip"]
+    lines = [f"`{rec['command']}` on {rec['machine']} ({rec['date']}):", "",
+             "| measurement | p50 (ms) | p99 (ms) |", "|---|---|---|",
+             f"| protocol round trip in the 100 Hz real-time loop | "
+             f"{rt['protocol_round_trip']['p50_ms']} | {rt['protocol_round_trip']['p99_ms']} |",
+             f"| command -> reply, lock-step sim server (10 ms of physics included) | "
+             f"{rtt['sim_lockstep']['p50_ms']} | {rtt['sim_lockstep']['p99_ms']} |",
+             f"| `HardwareHandEnv.step`, lock-step sim server (FK, tensordict) | "
+             f"{rtt['env_step_lockstep']['p50_ms']} | {rtt['env_step_lockstep']['p99_ms']} |",
+             f"| command -> reply, replay server (protocol only) | {rtt['replay']['p50_ms']} | "
+             f"{rtt['replay']['p99_ms']} |", "",
+             f"- Sustained rate against a real-time 100 Hz sim server: {rt['rate_hz']} Hz over "
+             f"{rt['steps']} steps, {rt['missed_periods']} periods run without a command "
+             "(target: 100 Hz, p99 < 5 ms).",
+             f"- Force limits: {res['force_limits']['violations']} violations in "
+             f"{res['force_limits']['observations_checked']} recorded observations (commands "
+             "drawn from -5 to 30 N against a 15 N limit)."]  # fmt: skip
+    if "learning" in res:
+        lines += ["", "| env | grasp duration per trial (s), each seed | time to first 25 s "
+                  "(s) | wall per run (s) |", "|---|---|---|---|"]  # fmt: skip
+        for env, r in res["learning"].items():
+            curves = "; ".join(" ".join(f"{d:g}" for d in c) for c in r["grasp_duration_per_trial"])
+            lines.append(f"| {env} | {curves} | {r['time_to_25s']} | {r['wall_s_per_run']} |")
+    return "\n".join(lines)
+
+
+def replace_block(text: str, key: str, body: str) -> str:
+    pattern = re.compile(
+        rf"(<!-- BEGIN generated:{key} -->\n).*?(<!-- END generated:{key} -->)", re.S
+    )
+    if not pattern.search(text):
+        raise SystemExit(f"RESULTS.md has no generated:{key} block")
+    return pattern.sub(lambda m: m.group(1) + body.rstrip("\n") + "\n" + m.group(2), text)
+
+
+def render(data: Path, results: Path) -> list[str]:
+    text = results.read_text()
+    done = []
+    renderers = {
+        "headlines": lambda: render_headlines(data),
+        "hardware": lambda: render_hardware(data),
+        "study": lambda: render_study(data, results.parent),
+        "comparison": lambda: render_comparison(data),
+    }
+    needs = {"study": "study_runs.json", "comparison": "comparison_runs.json"}
+    for key, fn in renderers.items():
+        if key in needs and not (data / needs[key]).exists():
+            continue
+        if f"generated:{key}" in text:
+            text = replace_block(text, key, fn())
+            done.append(key)
+    results.write_text(text)
+    return done
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rerun", action="store_true", help="run every benchmark first (long)")
+    p.add_argument("--quick", action="store_true", help="with --rerun: the --quick variants")
+    p.add_argument("--collect", action="store_true", help="gather outputs into --data first")
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
+    p.add_argument("--data", default=str(ROOT / "docs" / "data"))
+    p.add_argument("--results", default=str(ROOT / "docs" / "RESULTS.md"))
+    args = p.parse_args(argv)
+    out, data = Path(args.out), Path(args.data)
+    collected = {}
+    if args.rerun:
+        rerun(args.quick, out)
+    if args.rerun or args.collect:
+        collected = collect(out, data)
+    done = render(data, Path(args.results))
+    summary = {"collected": collected, "rendered": done, "results": args.results}
+    print(json.dumps(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
