@@ -4,7 +4,9 @@ For 0.9 kg and the three motions, ``--seeds`` learn-from-scratch runs each (ener
 default recipes), run in parallel over ``--workers`` processes. Reports per motion the median
 interaction time to the first 25 s grasp (null if a run never got there; the median then counts
 it as infinite), the final mass-estimate error, the final learned force, and the wall time of a
-whole run. Run directories go to ``--out``; ``torchrl-energy plot`` overlays them.
+whole run. Run directories go to ``--out``; ``torchrl-energy plot`` overlays them. ``--quick``
+stops each run at its first 25 s grasp (the headline is unchanged; the final mass error and force
+are then that trial's), so the 9 runs finish in about a minute on 2 cores.
 
     python benchmarks/learning.py [--quick] [--seeds 3] [--trials 10] [--workers 2]
 
@@ -48,7 +50,10 @@ def _run(args: tuple) -> dict:
 
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="3 seeds, 10 trials")
+    parser.add_argument(
+        "--quick", action="store_true",
+        help="3 seeds, 10 trials, each run stops at its first 25 s grasp (loop.success_trials=1)",
+    )  # fmt: skip
     parser.add_argument("--seeds", type=int, default=None)
     parser.add_argument("--trials", type=int, default=None)
     parser.add_argument("--workers", type=int, default=2)
@@ -58,7 +63,10 @@ def main(argv: list[str] | None = None) -> dict:
     seeds = args.seeds or (3 if args.quick else 5)
     trials = args.trials or (10 if args.quick else 15)
     start = time.time()
-    jobs = [(t, s, trials, args.out, args.overrides) for t in TASKS.values() for s in range(seeds)]
+    # --quick stops a run at its first 25 s grasp: the headline (interaction time to it) is the
+    # same, the final figures are those of that trial rather than of three in a row
+    extra = (["loop.success_trials=1"] if args.quick else []) + list(args.overrides)
+    jobs = [(t, s, trials, args.out, extra) for t in TASKS.values() for s in range(seeds)]
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         runs = list(pool.map(_run, jobs))
     motions = []

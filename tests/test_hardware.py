@@ -377,6 +377,45 @@ def test_truncated_recording_reads_up_to_the_cut(tmp_path):
     assert len(read_recording(path)[1]) == full - 1
 
 
+class DroppingSensor:
+    """A backend whose second fingertip sensor drops out (NaN) for two samples of every period."""
+
+    def __init__(self, backend):
+        self.inner = backend
+        for k in ("description", "timing", "privileged"):
+            setattr(self, k, getattr(backend, k))
+
+    def reset(self, seed):
+        return self.inner.reset(seed)
+
+    def step(self, *args):
+        obs = self.inner.step(*args)
+        obs["force"][3:5, 1] = np.nan
+        obs["location"][3:5, 1] = np.nan
+        return obs
+
+
+def test_a_sensor_dropout_reaches_the_energy_transform_flagged_never_as_nan():
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_energy.transforms import EnergyAbstraction
+
+    with serving(DroppingSensor(SimBackend(mass=0.5))) as server:
+        env = TransformedEnv(
+            HardwareHandEnv(server.endpoint, hand="shadow", mass=0.5), EnergyAbstraction()
+        )
+        out = steps(env, 6)
+        env.close()
+    assert len(out) == 6
+    assert torch.isnan(out[-1]["tactile", "force"][3:5, 1]).all()  # passed on as measured
+    for td in out:
+        for key in td["energy"].keys(True, True):
+            if td["energy", key].is_floating_point():
+                assert torch.isfinite(td["energy", key]).all(), key
+    # the window with the dropout is flagged and not used for a mass estimate
+    assert all(td["energy", "fault"].all() and not td["energy", "valid"].any() for td in out)
+
+
 # --- the learning loop through env=hardware_sim ---
 def test_learning_loop_through_the_hardware_env_matches_the_sim(tmp_path):
     from torchrl_energy.config import load_config
@@ -396,6 +435,43 @@ def test_learning_loop_through_the_hardware_env_matches_the_sim(tmp_path):
     assert hw[1]["grasp_duration"] == sim[1]["grasp_duration"]
     assert abs(hw[1]["mean_force"] - sim[1]["mean_force"]) < 0.1 * sim[1]["mean_force"]
     assert abs(hw[1]["mass_estimate_final"] - sim[1]["mass_estimate_final"]) < 0.02
+
+
+def test_train_killed_server_exits_with_a_resume_hint_and_resumes(tmp_path):
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    server = _start_server(address, ["--mass", "0.9"])
+    args = [sys.executable, "-m", "torchrl_energy.cli", "train", "env=hardware",
+            f"env.kwargs.address={address}", "env.kwargs.timeout=0.5", "env.kwargs.retries=1",
+            "env.kwargs.reset_timeout=1.0",
+            "task.duration=10.0", "loop.trials=4", "loop.random_hold=0.3",
+            "model.num_features=32", "model.iterations=10", "planner.candidates=16",
+            "planner.iterations=2", "log.rerun=false", f"out_dir={tmp_path}",
+            "run_name=hw"]  # fmt: skip
+    train = subprocess.Popen(args, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             env=_child_env())  # fmt: skip
+    metrics = tmp_path / "hw" / "metrics.jsonl"
+    deadline = time.monotonic() + 120
+    while not (metrics.exists() and metrics.read_text().count("\n") >= 1):
+        assert time.monotonic() < deadline, "no trial finished in 120 s"
+        assert train.poll() is None, train.communicate()
+        time.sleep(0.05)
+    server.send_signal(signal.SIGKILL)
+    server.wait()
+    _, err = train.communicate(timeout=60)
+    assert train.returncode == 3, err
+    assert "resume=" in err and "no reply" in err
+    done = metrics.read_text().count("\n")
+    assert 1 <= done < 4
+    server = _start_server(address, ["--mass", "0.9"])
+    try:
+        resumed = subprocess.run([*args[:4], f"resume={tmp_path / 'hw'}"], capture_output=True,
+                                 text=True, env=_child_env(), timeout=300)  # fmt: skip
+    finally:
+        server.kill()
+        server.wait()
+    assert resumed.returncode == 0, resumed.stderr[-2000:]
+    assert metrics.read_text().count("\n") == 4
 
 
 # --- helpers ---

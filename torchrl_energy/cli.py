@@ -26,7 +26,7 @@ SERVER_MODULE = "envs.hardware.server"
 
 def _train(overrides: list[str]) -> int:
     from torchrl_energy.config import ConfigError, load_config
-    from torchrl_energy.loop import CheckpointError, summarize, train
+    from torchrl_energy.loop import CheckpointError, EnvFault, summarize, train
 
     resume = [o for o in overrides if o.startswith("resume=")]
     try:
@@ -50,6 +50,11 @@ def _train(overrides: list[str]) -> int:
     except (ConfigError, CheckpointError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    except EnvFault as e:
+        run_dir = cfg.resume or os.path.join(cfg.out_dir, cfg.run_name)
+        print(f"error: {e}\nthe unfinished trial is lost, the finished ones are checkpointed: "
+              f"torchrl-energy train resume={run_dir}", file=sys.stderr)  # fmt: skip
+        return 3
     print(json.dumps(summarize(metrics, cfg.task.duration)))
     return 0
 

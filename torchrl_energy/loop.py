@@ -52,13 +52,18 @@ from torchrl_energy.transforms import (
     slip_cost_terms,
 )
 
-__all__ = ["CheckpointError", "LearningRun", "make_base_env", "train"]
+__all__ = ["CheckpointError", "EnvFault", "LearningRun", "make_base_env", "train"]
 
 CHECKPOINT_VERSION = 1
 
 
 class CheckpointError(RuntimeError):
     """A checkpoint is unreadable or belongs to another configuration."""
+
+
+class EnvFault(RuntimeError):
+    """The env lost its hand mid-run (a hardware env's server died, stalled into its safe state,
+    or refused a command). Envs raise subclasses; the run resumes from its last checkpoint."""
 
 
 def make_base_env(cfg: TrainConfig, seed: int) -> EnvBase:

@@ -16,11 +16,12 @@ import numpy as np
 import zmq
 
 from envs.hardware.protocol import ErrorCode, ProtocolError, decode, encode
+from torchrl_energy.loop import EnvFault
 
 __all__ = ["HardwareClient", "HardwareConnectionError", "HardwareError", "SessionLost"]
 
 
-class HardwareError(RuntimeError):
+class HardwareError(EnvFault):
     """The hand server refused a request; ``code`` is its ``ErrorCode``."""
 
     def __init__(self, code: str, message: str):
@@ -28,7 +29,7 @@ class HardwareError(RuntimeError):
         self.code = code
 
 
-class HardwareConnectionError(HardwareError):
+class HardwareConnectionError(HardwareError, ConnectionError):
     """No (usable) reply: the server is down, restarted, or unreachable."""
 
     def __init__(self, message: str):

@@ -134,8 +134,9 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
         "step": "int",
         "stamp": "float",
         "time": ("array", (None,)),
-        "force": ("array", (None, None, 3)),
-        "location": ("array", (None, None, 3)),
+        # a sensor that drops out reports NaN: passed on, the energy transforms mask it
+        "force": ("array", (None, None, 3), "nan"),
+        "location": ("array", (None, None, 3), "nan"),
         "contact": ("array", (None, None)),
         "qpos": ("array", (None, None)),
         "qvel": ("array", (None, None)),
@@ -173,7 +174,8 @@ def _check_field(msg: dict, name: str, kind, mtype: str) -> Any:
                 ErrorCode.MALFORMED,
                 f"{mtype}: field {name!r} has shape {list(arr.shape)}, expected {list(dims)}",
             )
-        if arr.dtype.kind == "f" and not np.isfinite(arr).all():
+        allow_nan = len(kind) > 2 and kind[2] == "nan"
+        if arr.dtype.kind == "f" and not allow_nan and not np.isfinite(arr).all():
             raise ProtocolError(
                 ErrorCode.MALFORMED,
                 f"{mtype}: field {name!r} has {int((~np.isfinite(arr)).sum())} non-finite entries",
