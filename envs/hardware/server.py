@@ -46,6 +46,7 @@ from envs.hardware.recording import SessionRecorder, episodes, read_recording
 __all__ = ["HandServer", "ReplayBackend", "ServerConfig", "SimBackend", "main"]
 
 SERVER_NAME = "torchrl-energy-hand-server/1"
+MAX_RECORDED_SAFE_PERIODS = 100  # per safe state
 
 
 @dataclasses.dataclass
@@ -289,6 +290,7 @@ class HandServer:
         self._period_end = 0.0  # when the last period (commanded or held) ended, server clock
         self._next_hold_at = math.inf
         self.missed_periods = 0
+        self._safe_run = 0  # periods run in the current safe state
         self.stats = {"requests": 0, "errors": 0, "steps": 0, "holds": 0, "safe_periods": 0}
 
     @property
@@ -401,6 +403,7 @@ class HandServer:
         self.state = "ended" if obs["lost"] else "running"
         self.step_index = 0
         self.missed_periods = 0
+        self._safe_run = 0
         self._last_force = np.asarray(obs["applied_finger_forces"], dtype=float)
         now = time.monotonic()
         self._last_command_at = self._period_end = now
@@ -497,20 +500,26 @@ class HandServer:
         while self.state in ("running", "safe") and now >= self._next_hold_at:
             if self.state == "running" and now - self._last_command_at > self.cfg.grace:
                 self.state = "safe"
-            if self.state == "safe":
-                obs = self.backend.step(np.zeros(6), *self._safe_command())
-                kind = "safe_state"
+            kind = "safe_state" if self.state == "safe" else "hold"
+            command = self._safe_command() if kind == "safe_state" else (None, self._last_force)
+            try:
+                obs = self.backend.step(np.zeros(6), *command)
+            except Exception:  # noqa: BLE001 - the hand failed on its own: end the episode
+                self.state = "ended"
+                return
+            if kind == "safe_state":
                 self.stats["safe_periods"] += 1
+                self._safe_run += 1
             else:
-                obs = self.backend.step(np.zeros(6), None, self._last_force)
-                kind = "hold"
                 self.stats["holds"] += 1
                 self.missed_periods += 1
             self.step_index += 1
             if obs["lost"]:
                 self.state = "ended"
             raw = self._observation(-1, obs, None, internal=kind)
-            if self.recorder is not None:
+            # a hand left in its safe state keeps running; its first periods are recorded, not
+            # hours of them
+            if self.recorder is not None and self._safe_run <= MAX_RECORDED_SAFE_PERIODS:
                 self.recorder.internal(raw)
             self._period_end = self._next_hold_at
             self._next_hold_at += self.period
