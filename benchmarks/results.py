@@ -8,7 +8,7 @@ Three stages, each a superset of the next:
 
 ``--rerun`` runs each benchmark (``benchmarks/<name>.py``; the study and comparison sweeps skip
 finished runs, so a rerun resumes them) and keeps its last output line, the JSON object, in
-``benchmarks/out/<name>.json``. ``--collect`` copies those, with the command and the machine, to
+``benchmarks/out/<name>.result.json``. ``--collect`` copies those, with the command and the machine, to
 ``docs/data/bench/`` and gathers the metrics of every study and comparison run
 (``benchmarks/out/study``, ``benchmarks/out/comparison``) into ``docs/data/*_runs.json``: the
 published evidence, small enough to commit. Rendering rewrites the blocks between
@@ -62,9 +62,11 @@ def machine() -> str:
 
 
 # --- stage 1: run ---
-def rerun(quick: bool, out: Path) -> None:
+def rerun(quick: bool, out: Path, only: list[str] | None = None) -> None:
     out.mkdir(parents=True, exist_ok=True)
     for name, (full, fast) in BENCHMARKS.items():
+        if only and name not in only:
+            continue
         args = fast if quick else full
         cmd = [sys.executable, f"benchmarks/{name}.py", *args]
         print(f"[results] {' '.join(cmd[1:])}", flush=True)
@@ -77,7 +79,7 @@ def rerun(quick: bool, out: Path) -> None:
         record = {"command": f"python benchmarks/{name}.py {' '.join(args)}".strip(),
                   "date": datetime.date.today().isoformat(), "machine": machine(),
                   "result": json.loads(lines[-1])}  # fmt: skip
-        (out / f"{name}.json").write_text(json.dumps(record, indent=1))
+        (out / f"{name}.result.json").write_text(json.dumps(record, indent=1))
 
 
 # --- stage 2: collect ---
@@ -90,7 +92,7 @@ def collect(out: Path, data: Path) -> dict:
     (data / "bench").mkdir(exist_ok=True)
     found = {}
     for name in BENCHMARKS:
-        src = out / f"{name}.json"
+        src = out / f"{name}.result.json"
         if src.exists():
             record = json.loads(src.read_text())
             if "result" not in record:  # a bare JSON line saved by hand
@@ -248,7 +250,10 @@ def render_headlines(data: Path) -> str:
         res = rec["result"]
         for label, key, target in items:
             keys = key if isinstance(key, tuple) else (key,)
-            value = " / ".join(str(res.get(k)) for k in keys)
+            value = " / ".join(
+                f"{res.get(k):.4g}" if isinstance(res.get(k), float) else str(res.get(k))
+                for k in keys
+            )
             lines.append(f"| {name} | {label} | {value} | {target} | `{rec['command']}` | "
                          f"{rec['machine']}, {rec['date']} |")  # fmt: skip
     return "\n".join(lines)
@@ -286,6 +291,113 @@ def render_hardware(data: Path) -> str:
     return "\n".join(lines)
 
 
+def _bench(data: Path, name: str) -> tuple[dict, str] | None:
+    path = data / "bench" / f"{name}.json"
+    if not path.exists():
+        return None
+    rec = json.loads(path.read_text())
+    return rec["result"], f"`{rec['command']}`, {rec['machine']}, {rec['date']}"
+
+
+def render_sim_speed(data: Path) -> str:
+    res, src = _bench(data, "sim_speed")
+    runs = " ".join(f"{x:g}" for x in res["realtime_factor_runs"])
+    bare = " ".join(f"{x:g}" for x in res["bare_realtime_factor_runs"])
+    par = " ".join(f"{x:g}" for x in res["parallel_steps_per_s"])
+    single = " ".join(f"{x:g}" for x in res["single_steps_per_s"])
+    return "\n".join([
+        f"{src}:", "",
+        "| | median | runs |", "|---|---|---|",
+        f"| `realtime_factor` (full controlled trial) | {res['realtime_factor']} | {runs} |",
+        f"| `bare_realtime_factor` (`mj_step` only) | {res['bare_realtime_factor']} | {bare} |",
+        f"| `env_steps_per_s` (TorchRL env, 10 Hz steps per wall s) | {res['env_steps_per_s']} | |",
+        f"| `env_overhead` (env time / controlled-scene time; target <= 1.5) | "
+        f"{res['env_overhead']} | |",
+        f"| `parallel_speedup` (SleepingParallelEnv of 2 / one env, median of side-by-side "
+        f"pairs; target >= 1.6) | {res['parallel_speedup']} | parallel {par} / single {single} "
+        "steps/s |",
+        "", f"Controller share of a trial's wall time: {res['controller_share']:.0%}.",
+    ])  # fmt: skip
+
+
+def render_mass_estimate(data: Path) -> str:
+    res, src = _bench(data, "mass_estimate")
+    lines = [f"{src}:", "", "| mass (kg) | motion | rel. err (ideal) | rel. err (noisy) |",
+             "|---|---|---|---|"]  # fmt: skip
+    for p in res["pairs"]:
+        lines.append(f"| {p['mass']} | {p['motion']} | {p['rel_err']:.4f} | "
+                     f"{p['rel_err_noisy']:.4f} |")  # fmt: skip
+    worst = max(p["rel_err"] for p in res["pairs"])
+    worst_noisy = max(p["rel_err_noisy"] for p in res["pairs"])
+    lines += ["", f"- Largest error {worst:.1%} ideal / {worst_noisy:.1%} noisy (targets 20% / "
+              "30%).",
+              f"- Spearman rank correlation of a fixed-force trial's mass-estimate error with its "
+              f"slip: {res['slip_error_rank_corr']} (target >= 0.5); median error "
+              f"{res['median_err_held']:.1%} in held trials, {res['median_err_lost']:.0%} in "
+              "lost ones.", "",
+              "Feedback-Ctrl (F0 = 4 N), 0.9 kg, grasp duration (mean force):", "",
+              "| motion | K = 0 | K = 5 | K = 10 | K = 20 | K = 40 |",
+              "|---|---|---|---|---|---|"]  # fmt: skip
+    by_motion: dict[str, list[str]] = {}
+    for f in res["feedback"]:
+        cell = f"{f['grasp_duration']:.1f} s ({f['mean_force']:.1f} N)"
+        by_motion.setdefault(f["motion"], []).append(cell)
+    lines += [f"| {m} | " + " | ".join(cells) + " |" for m, cells in by_motion.items()]
+    return "\n".join(lines)
+
+
+def render_model(data: Path) -> str:
+    res, src = _bench(data, "model")
+    lines = [f"{src}:", "",
+             "| M | update (us / sample) | predict (us / query) | test RMSE (std. units) | NLL "
+             "| 95% coverage | vs exact GP: RMSE ratio / predict speed-up |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for m, acc in res["accuracy"].items():
+        gp = (res.get("exact_gp_by_m") or {}).get(m)
+        vs = f"{gp['rmse_ratio']} / {gp['predict_speedup']}x" if gp else "-"
+        lines.append(f"| {m} | {res['update_us'][m]:.0f} | {res['predict_us'][m]:.0f} | "
+                     f"{acc['rmse']} | {acc['nll']} | {acc['coverage95']} | {vs} |")  # fmt: skip
+    gp = res.get("exact_gp") or {}
+    vs_n = ", ".join(f"{res['update_us_vs_n'][n]:.0f}" for n in res["update_us_vs_n"])
+    lines += ["",
+              f"- Exact GP (gpytorch): RMSE {gp.get('rmse', float('nan')):.3f}, predict "
+              f"{1000 * gp.get('predict_s', float('nan')):.1f} ms per query; at M = "
+              f"{res['exact_gp_m']}: RMSE ratio {res['exact_gp_rmse_ratio']} (target <= 1.1) and "
+              f"{res['exact_gp_predict_speedup']}x faster prediction (target >= 20x).",
+              f"- Update cost vs data size N = {', '.join(res['update_us_vs_n'])}: {vs_n} us per "
+              "sample (M = 256): flat in N.",
+              f"- Moment matching vs 1e5-sample Monte Carlo over 10 steps: largest relative error "
+              f"{res['mm_vs_mc_rel_err']:.1%} (target 5%)."]  # fmt: skip
+    return "\n".join(lines)
+
+
+def render_planner(data: Path) -> str:
+    res, src = _bench(data, "planner")
+    return "\n".join([
+        f"{src}:", "", "| | p50 (ms) | p99 (ms) |", "|---|---|---|",
+        f"| ours, CEM | {res['cem_p50_ms']} | {res['cem_p99_ms']} |",
+        f"| ours, gradient | {res['gradient_p50_ms']} | {res['gradient_p99_ms']} |",
+        f"| torchrl `CEMPlanner` on `EnergyModelEnv`, same model | {res['torchrl_cem_p50_ms']} | |",
+        "", f"`speedup_vs_torchrl` = {res['speedup_vs_torchrl']} (target >= 3), "
+        f"`cost_ratio_vs_torchrl` = {res['cost_ratio_vs_torchrl']} (target <= 1).",
+    ])  # fmt: skip
+
+
+def render_learning(data: Path) -> str:
+    res, src = _bench(data, "learning")
+    lines = [f"{src}:", "",
+             "| mass | motion | seeds | reached 25 s | median time to 25 s (s) | final mass error "
+             "| final force (N) |", "|---|---|---|---|---|---|---|"]  # fmt: skip
+    for m in res["motions"]:
+        t = "never" if m["median_time_to_25s"] is None else m["median_time_to_25s"]
+        lines.append(f"| {m['mass']} | {m['motion']} | {m['seeds']} | {m['reached_25s']} | {t} | "
+                     f"{_pct(m['final_mass_rel_err'])} | {m['final_force']} |")  # fmt: skip
+    lines += ["", f"Wall time of one learning run (median): {res['wall_s_per_run']} s; all "
+              f"{len(res['runs'])} runs: {res['wall_s']} s on 2 processes (target: a run of 10 "
+              "trials under a minute on one core)."]  # fmt: skip
+    return "\n".join(lines)
+
+
 def replace_block(text: str, key: str, body: str) -> str:
     pattern = re.compile(
         rf"(<!-- BEGIN generated:{key} -->\n).*?(<!-- END generated:{key} -->)", re.S
@@ -300,11 +412,18 @@ def render(data: Path, results: Path) -> list[str]:
     done = []
     renderers = {
         "headlines": lambda: render_headlines(data),
+        "sim_speed": lambda: render_sim_speed(data),
+        "mass_estimate": lambda: render_mass_estimate(data),
+        "model": lambda: render_model(data),
+        "planner": lambda: render_planner(data),
+        "learning": lambda: render_learning(data),
         "hardware": lambda: render_hardware(data),
         "study": lambda: render_study(data, results.parent),
         "comparison": lambda: render_comparison(data),
     }
     needs = {"study": "study_runs.json", "comparison": "comparison_runs.json"}
+    needs.update({k: f"bench/{k}.json" for k in ("sim_speed", "mass_estimate", "model",
+                                                  "planner", "learning")})  # fmt: skip
     for key, fn in renderers.items():
         if key in needs and not (data / needs[key]).exists():
             continue
@@ -319,6 +438,7 @@ def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rerun", action="store_true", help="run every benchmark first (long)")
     p.add_argument("--quick", action="store_true", help="with --rerun: the --quick variants")
+    p.add_argument("--only", default=None, help="with --rerun: these benchmarks (comma list)")
     p.add_argument("--collect", action="store_true", help="gather outputs into --data first")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "out"))
     p.add_argument("--data", default=str(ROOT / "docs" / "data"))
@@ -327,7 +447,12 @@ def main(argv: list[str] | None = None) -> dict:
     out, data = Path(args.out), Path(args.data)
     collected = {}
     if args.rerun:
-        rerun(args.quick, out)
+        unknown = set((args.only or "").split(",")) - set(BENCHMARKS) - {""}
+        if unknown:
+            raise SystemExit(
+                f"--only: unknown benchmarks {sorted(unknown)}; have {list(BENCHMARKS)}"
+            )
+        rerun(args.quick, out, args.only.split(",") if args.only else None)
     if args.rerun or args.collect:
         collected = collect(out, data)
     done = render(data, Path(args.results))

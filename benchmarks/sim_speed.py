@@ -87,7 +87,7 @@ def main(argv: list[str] | None = None) -> dict:
         penv.set_seed(0)
         penv.rollout(2, policy)  # start the workers outside the timing
         single_tp, par_tp = [], []
-        for _ in range(max(2, repeats - 2)):
+        for _ in range(repeats):
             t0 = time.perf_counter()
             tenv.rollout(par_steps, policy, break_when_any_done=False)
             single_tp.append(par_steps / (time.perf_counter() - t0))
@@ -102,7 +102,10 @@ def main(argv: list[str] | None = None) -> dict:
     summary = {
         "env_steps_per_s": round(env_rate * env.task.cfg.control_rate, 1),
         "env_overhead": round(rtf / env_rate, 3),
-        "parallel_speedup": round(statistics.median(par_tp) / statistics.median(single_tp), 3),
+        # each parallel run against the single-env run just before it: the host's load drifts
+        "parallel_speedup": round(
+            statistics.median(p / s for p, s in zip(par_tp, single_tp, strict=True)), 3
+        ),
         "realtime_factor": round(rtf, 2),
         "bare_realtime_factor": round(bare_rtf, 2),
         "controller_share": round(1 - rtf / bare_rtf, 3),

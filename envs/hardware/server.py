@@ -199,7 +199,7 @@ class SimBackend:
 def _task_config(control_rate: float, sensor_rate: float):
     from envs.shadow_hand.task import TaskConfig
 
-    return TaskConfig(control_rate=control_rate, sensor_rate=sensor_rate)
+    return TaskConfig(control_rate=control_rate, sensor_rate=sensor_rate, record_proprio=True)
 
 
 class ReplayBackend:

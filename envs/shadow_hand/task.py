@@ -14,7 +14,8 @@ Observations (numpy, per step):
     of the sample: sensors, contact points and kinematics all come from the same forward pass);
     ``joint_positions`` / ``joint_velocities`` [W, 22] and ``base_position`` [W, 3] /
     ``base_quaternion`` [W, 4] (hand mount pose, world) at each sample: proprioception, what a
-    hardware driver reports; ``qpos`` [22] hand joints at the end of the step;
+    hardware driver reports (zeros unless ``TaskConfig.record_proprio``: they cost ~25 us per
+    sample and the sim env does not emit them); ``qpos`` [22] hand joints at the end of the step;
     ``object_position`` [3], ``object_quaternion`` [4], ``object_velocity`` [6] and
     ``object_position_window`` [W, 3] (the object centre at each sample) (privileged);
     ``slip`` [1] mm, object displacement relative to the grasp centroid since acquisition, in the
@@ -61,6 +62,8 @@ class TaskConfig:
         reset_jitter: standard deviation of a random offset of the object's start position (each
             axis, m), drawn from the task's seeded random state; 0 starts every episode from the
             same state. The only source of randomness in the simulation itself.
+        record_proprio: record joint positions / velocities and the base pose at every sample
+            (the hardware sim server sends them; the physics is the same either way).
     """
 
     control_rate: float = 10.0
@@ -70,6 +73,7 @@ class TaskConfig:
     acquisition_time: float = 0.5
     slip_limit: float = 10.0
     reset_jitter: float = 0.0005
+    record_proprio: bool = False
 
     def __post_init__(self) -> None:
         ratio = self.sensor_rate / self.control_rate
@@ -228,10 +232,12 @@ class GraspTask(base.Task):
             win["pad_rotation"][k] = pad_r
             win["tactile_contact"][k] = contact
             win["object_position"][k] = physics.object_position()
-            win["joint_positions"][k], win["joint_velocities"][k] = self._sample_joints
-            b = physics.index.mount_body
-            win["base_position"][k] = physics.data.xpos[b]
-            win["base_quaternion"][k] = physics.data.xquat[b]
+            if self.cfg.record_proprio:
+                d = physics.data.ptr
+                b = physics.index.mount_body
+                win["joint_positions"][k], win["joint_velocities"][k] = self._sample_joints
+                win["base_position"][k] = d.xpos[b]
+                win["base_quaternion"][k] = d.xquat[b]
             # the sensors are from the forward pass at the start of the sample's last mj_step
             win["tactile_time"][k] = physics.data.time - physics.model.opt.timestep - self._t0
         return win
@@ -243,13 +249,16 @@ class GraspTask(base.Task):
         self.fingers.apply(physics, dt, self._last_contacts[1])
         self.base.apply(physics, d.time + 0.5 * dt)
         n = self.physics_steps_per_sample
-        if n > 1:
-            mujoco.mj_step(physics.model.ptr, d, n - 1)
-        # joints at the instant of the last forward pass (the sensors' instant): mj_step
-        # integrates qpos after the pass that computes the sensors and the body poses
-        index = physics.index
-        self._sample_joints = (d.qpos[index.hand_qpos].copy(), d.qvel[index.hand_dofs].copy())
-        mujoco.mj_step(physics.model.ptr, d, 1)
+        if self.cfg.record_proprio:
+            if n > 1:
+                mujoco.mj_step(physics.model.ptr, d, n - 1)
+            # joints at the instant of the last forward pass (the sensors' instant): mj_step
+            # integrates qpos after the pass that computes the sensors and the body poses
+            index = physics.index
+            self._sample_joints = (d.qpos[index.hand_qpos].copy(), d.qvel[index.hand_dofs].copy())
+            mujoco.mj_step(physics.model.ptr, d, 1)
+        else:
+            mujoco.mj_step(physics.model.ptr, d, n)
         self._last_contacts = physics.tip_contacts()
 
     def _object_in_hand(self, physics: GraspPhysics) -> np.ndarray:
