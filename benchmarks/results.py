@@ -8,8 +8,8 @@ Three stages, each a superset of the next:
 
 ``--rerun`` runs each benchmark (``benchmarks/<name>.py``; the study and comparison sweeps skip
 finished runs, so a rerun resumes them) and keeps its last output line, the JSON object, in
-``benchmarks/out/<name>.result.json``. ``--collect`` copies those, with the command and the machine, to
-``docs/data/bench/`` and gathers the metrics of every study and comparison run
+``benchmarks/out/<name>.result.json``. ``--collect`` copies those, with the command and the
+machine, to ``docs/data/bench/`` and gathers the metrics of every study and comparison run
 (``benchmarks/out/study``, ``benchmarks/out/comparison``) into ``docs/data/*_runs.json``: the
 published evidence, small enough to commit. Rendering rewrites the blocks between
 ``<!-- BEGIN generated:KEY -->`` and ``<!-- END generated:KEY -->`` in RESULTS.md (the prose
