@@ -35,7 +35,6 @@ import threading
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.hardware.client import (
@@ -45,20 +44,10 @@ from envs.hardware.client import (
     SessionLost,
 )
 from envs.hardware.hands import load_hand
+from envs.specs import PRIVILEGED_SHAPES, done_flags, grasp_env_specs
 from torchrl_energy.motion import NominalMotion
 
 __all__ = ["HardwareHandEnv", "SimServerProcess", "make_env"]
-
-PRIVILEGED_SHAPES = {
-    "object_position": lambda w, f: (3,),
-    "object_orientation": lambda w, f: (4,),
-    "object_linear_velocity": lambda w, f: (3,),
-    "object_angular_velocity": lambda w, f: (3,),
-    "object_trajectory": lambda w, f: (w, 3),
-    "contact_position": lambda w, f: (w, f, 3),
-    "mass": lambda w, f: (1,),
-    "slip": lambda w, f: (1,),
-}
 
 
 class HardwareHandEnv(EnvBase):
@@ -131,33 +120,13 @@ class HardwareHandEnv(EnvBase):
             )
 
     def _make_specs(self, limits: dict) -> None:
-        w, f, nj, dt = self.window, self.n_fingers, self.description.num_joints, self.dtype
-
-        def real(*shape):
-            return Unbounded(shape=shape, dtype=dt)
-
-        v, om = limits["max_linear_velocity"], limits["max_angular_velocity"]
-        lo = torch.tensor([-v] * 3 + [-om] * 3 + [0.0], dtype=dt)
-        hi = torch.tensor([v] * 3 + [om] * 3 + [limits["max_grasp_force"]], dtype=dt)
-        self.action_spec = Bounded(low=lo, high=hi, shape=(7,), dtype=dt)
-        privileged = {k: real(*shape(w, f)) for k, shape in PRIVILEGED_SHAPES.items()}
-        privileged["grasp_duration"] = real(1)
-        self.observation_spec = Composite(
-            tactile=Composite(
-                force=real(w, f, 3),
-                position=real(w, f, 3),
-                contact=Binary(n=f, shape=(w, f), dtype=torch.bool),
-                time=real(w),
-            ),
-            proprio=Composite(qpos=real(nj)),
-            privileged=Composite(**privileged),
-        )
-        self.reward_spec = Unbounded(shape=(1,), dtype=dt)
-        self.done_spec = Composite(
-            done=Binary(n=1, shape=(1,), dtype=torch.bool),
-            terminated=Binary(n=1, shape=(1,), dtype=torch.bool),
-            truncated=Binary(n=1, shape=(1,), dtype=torch.bool),
-        )
+        specs = grasp_env_specs(
+            self.window, self.n_fingers, self.description.num_joints,
+            limits["max_linear_velocity"], limits["max_angular_velocity"],
+            limits["max_grasp_force"], self.dtype,
+        )  # fmt: skip
+        for name, spec in specs.items():
+            setattr(self, name, spec)
 
     # --- EnvBase API ---
     def _set_seed(self, seed: int | None) -> None:
@@ -173,7 +142,7 @@ class HardwareHandEnv(EnvBase):
         self._steps = 0
         self._held_time = 0.0
         out = self._observation(obs)
-        out.update(self._done(False, False))
+        out.update(done_flags(False, False, self.device))
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -196,20 +165,10 @@ class HardwareHandEnv(EnvBase):
         truncated = not lost and self._steps * self.control_period >= self.duration - 1e-9
         out = self._observation(obs)
         out.set("reward", torch.zeros(1, dtype=self.dtype, device=self.device))
-        out.update(self._done(lost, truncated))
+        out.update(done_flags(lost, truncated, self.device))
         return out
 
     # --- helpers ---
-    def _done(self, terminated: bool, truncated: bool) -> dict[str, torch.Tensor]:
-        def flag(b):
-            return torch.tensor([b], dtype=torch.bool, device=self.device)
-
-        return {
-            "done": flag(terminated or truncated),
-            "terminated": flag(terminated),
-            "truncated": flag(truncated),
-        }
-
     def _observation(self, obs: dict) -> TensorDict:
         w, f = self.window, self.n_fingers
         got = tuple(obs["force"].shape[:2])

@@ -33,13 +33,13 @@ import math
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Binary, Bounded, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from envs.shadow_hand.controller import ControllerConfig
 from envs.shadow_hand.scene import SceneConfig
 from envs.shadow_hand.sensors import TactileSensorConfig, TactileSensorModel
 from envs.shadow_hand.task import TaskConfig, make_environment
+from envs.specs import done_flags, grasp_env_specs
 from torchrl_energy.motion import NominalMotion
 
 __all__ = ["ShadowHandGraspEnv", "make_env"]
@@ -110,43 +110,12 @@ class ShadowHandGraspEnv(EnvBase):
 
     # --- specs ---
     def _make_specs(self, controller: ControllerConfig) -> None:
-        w, f, dt = self.window, self.n_fingers, self.dtype
-        nj = len(self._dm.physics.index.hand_qpos)
-
-        def real(*shape):
-            return Unbounded(shape=shape, dtype=dt)
-
-        lo = torch.tensor([-MAX_LINEAR_VELOCITY] * 3 + [-MAX_ANGULAR_VELOCITY] * 3 + [0.0])
-        hi = torch.tensor(
-            [MAX_LINEAR_VELOCITY] * 3 + [MAX_ANGULAR_VELOCITY] * 3 + [controller.max_grasp_force]
-        )
-        self.action_spec = Bounded(low=lo.to(dt), high=hi.to(dt), shape=(7,), dtype=dt)
-        self.observation_spec = Composite(
-            tactile=Composite(
-                force=real(w, f, 3),
-                position=real(w, f, 3),
-                contact=Binary(n=f, shape=(w, f), dtype=torch.bool),
-                time=real(w),
-            ),
-            proprio=Composite(qpos=real(nj)),
-            privileged=Composite(
-                object_position=real(3),
-                object_orientation=real(4),
-                object_linear_velocity=real(3),
-                object_angular_velocity=real(3),
-                object_trajectory=real(w, 3),
-                contact_position=real(w, f, 3),
-                mass=real(1),
-                slip=real(1),
-                grasp_duration=real(1),
-            ),
-        )
-        self.reward_spec = Unbounded(shape=(1,), dtype=dt)
-        self.done_spec = Composite(
-            done=Binary(n=1, shape=(1,), dtype=torch.bool),
-            terminated=Binary(n=1, shape=(1,), dtype=torch.bool),
-            truncated=Binary(n=1, shape=(1,), dtype=torch.bool),
-        )
+        specs = grasp_env_specs(
+            self.window, self.n_fingers, len(self._dm.physics.index.hand_qpos),
+            MAX_LINEAR_VELOCITY, MAX_ANGULAR_VELOCITY, controller.max_grasp_force, self.dtype,
+        )  # fmt: skip
+        for name, spec in specs.items():
+            setattr(self, name, spec)
 
     # --- EnvBase API ---
     def _set_seed(self, seed: int | None) -> None:
@@ -162,7 +131,7 @@ class ShadowHandGraspEnv(EnvBase):
         self._steps = 0
         self._held_time = 0.0
         out = self._observation(ts.observation)
-        out.update(self._done(False, False))
+        out.update(done_flags(False, False, self.device))
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
@@ -187,20 +156,10 @@ class ShadowHandGraspEnv(EnvBase):
         )
         out = self._observation(obs)
         out.set("reward", torch.zeros(1, dtype=self.dtype, device=self.device))
-        out.update(self._done(lost, truncated))
+        out.update(done_flags(lost, truncated, self.device))
         return out
 
     # --- helpers ---
-    def _done(self, terminated: bool, truncated: bool) -> dict[str, torch.Tensor]:
-        def flag(b):
-            return torch.tensor([b], dtype=torch.bool, device=self.device)
-
-        return {
-            "done": flag(terminated or truncated),
-            "terminated": flag(terminated),
-            "truncated": flag(truncated),
-        }
-
     def _observation(self, obs: dict[str, np.ndarray]) -> TensorDict:
         force, position, contact = self._sensor.read(obs, self._rng)
         q = obs["object_quaternion"]
