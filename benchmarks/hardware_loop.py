@@ -29,6 +29,7 @@ import os
 import statistics
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -94,6 +95,7 @@ def _missed_periods(record: Path) -> int:
 def round_trips(commands: int, record: Path) -> dict:
     from envs.hardware.client import HardwareClient
     from envs.hardware.env import HardwareHandEnv, SimServerProcess
+    from envs.hardware.server import HandServer, ReplayBackend, ServerConfig
 
     rng = np.random.default_rng(0)
     out = {}
@@ -129,11 +131,7 @@ def round_trips(commands: int, record: Path) -> dict:
         server.stop()
     # replay the recorded session: the protocol alone
     (path,) = record.glob("*.msgpack")
-    from envs.hardware.server import HandServer, ReplayBackend, ServerConfig
-
     replay = HandServer(ReplayBackend(path, loop=True), ServerConfig(address="tcp://127.0.0.1:*"))
-    import threading
-
     stop = threading.Event()
     thread = threading.Thread(target=replay.serve, kwargs={"stop": stop.is_set}, daemon=True)
     thread.start()

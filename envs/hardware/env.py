@@ -101,7 +101,6 @@ class HardwareHandEnv(EnvBase):
         self.realtime = bool(welcome["mode"]["realtime"])
         grace = float(welcome["mode"]["grace"])
         self.command_validity = command_validity or (grace if self.realtime else None)
-        self.served_privileged = list(welcome["privileged"])
         self._seed = seed
         self._steps = 0
         self._held_time = 0.0
