@@ -10,7 +10,9 @@ import torch
 from torchrl_energy.energy import (
     EnergyConfig,
     combine,
+    fit_centroid,
     frame_orientation,
+    lstsq_few_columns,
     quaternion_to_rotation_vector,
     rotation_matrix_to_vector,
     summarize_window,
@@ -192,3 +194,35 @@ def test_config_rejects_bad_values_by_name():
         EnergyConfig(velocity_samples=2)
     with pytest.raises(ValueError, match="energy.gate"):
         EnergyConfig(gate=-1)
+
+
+def _at_offset(x: torch.Tensor, offset: int) -> torch.Tensor:
+    """A copy of ``x`` that starts ``offset`` elements into a fresh buffer (another alignment)."""
+    buf = torch.zeros(offset + x.numel(), dtype=x.dtype)
+    out = buf[offset:].view(x.shape)
+    out.copy_(x)
+    return out
+
+
+def test_centroid_fit_is_bitwise_independent_of_where_its_inputs_lie_in_memory():
+    # torch.linalg.lstsq (LAPACK) changed the last bits with the operands' alignment, which made
+    # learning runs (and resumed runs) diverge; the fit must give the same bits at every offset
+    g = torch.Generator().manual_seed(0)
+    t = torch.linspace(0.0, 0.09, 10, dtype=torch.float64).expand(2, 10).clone()
+    c = torch.randn(2, 10, 3, generator=g, dtype=torch.float64)
+    ref = fit_centroid(t, c)
+    for offset in range(1, 40):
+        got = fit_centroid(_at_offset(t, offset), _at_offset(c, offset))
+        assert torch.equal(got[0], ref[0]) and torch.equal(got[1], ref[1]), offset
+    # and it is the least-squares solution: exact on a quadratic, equal to LAPACK's elsewhere
+    quad = 0.3 + 2.0 * t[..., None] - 5.0 * t[..., None] ** 2
+    value, rate = fit_centroid(t, quad.expand(2, 10, 3))
+    assert torch.allclose(value, quad[:, -1].expand(2, 3), atol=1e-13)
+    assert torch.allclose(rate, (2.0 - 10.0 * t[:, -1:]).expand(2, 3), atol=1e-12)
+    v = torch.randn(30, 12, 4, generator=g, dtype=torch.float64)
+    y = torch.randn(30, 12, 3, generator=g, dtype=torch.float64)
+    assert torch.allclose(lstsq_few_columns(v, y), torch.linalg.lstsq(v, y).solution, atol=1e-12)
+    v[..., 3] = 2.0 * v[..., 0] + v[..., 1]  # rank deficient: a minimum-residual solution
+    best = torch.linalg.lstsq(v, y, driver="gelsd").solution
+    residual = (v @ lstsq_few_columns(v, y) - y).norm(dim=(-2, -1))
+    assert torch.allclose(residual, (v @ best - y).norm(dim=(-2, -1)), atol=1e-12)

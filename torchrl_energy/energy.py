@@ -136,8 +136,41 @@ def fit_centroid(
     scale = (t[..., -1:] - t[..., :1]).clamp_min(1e-9)
     s = (t - t[..., -1:]) / scale  # in [-1, 0], 0 at the last sample
     v = torch.stack([s**i for i in range(order + 1)], -1)  # [*B, n, order + 1]
-    coef = torch.linalg.lstsq(v, c[..., -n:, :]).solution  # [*B, order + 1, 3]
+    coef = lstsq_few_columns(v, c[..., -n:, :])  # [*B, order + 1, 3]
     return coef[..., 0, :], coef[..., 1, :] / scale
+
+
+def lstsq_few_columns(v: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Least-squares solution of ``v @ coef = y`` for a few columns (``v [*B, n, k]``,
+    ``y [*B, n, d]`` -> ``[*B, k, d]``) by modified Gram-Schmidt QR in elementwise ops.
+
+    Bitwise repeatable, unlike ``torch.linalg.lstsq``: LAPACK's result there depends on where
+    the operands lie in memory (measured: 12 of 39 buffer offsets changed the last bits), and
+    one flipped bit in the energy state is enough for a planner to choose another force, so a
+    learning run would not repeat itself, nor a resumed run match an uninterrupted one. A
+    column that is (numerically) a combination of the previous ones gets coefficient 0.
+    """
+    k = v.shape[-1]
+    q: list[torch.Tensor] = []
+    r = [[None] * k for _ in range(k)]
+    keep: list[torch.Tensor] = []
+    for j in range(k):
+        u = v[..., j]
+        size = (u * u).sum(-1, keepdim=True).sqrt()
+        for i in range(j):
+            r[i][j] = (q[i] * u).sum(-1, keepdim=True)
+            u = u - r[i][j] * q[i]
+        norm = (u * u).sum(-1, keepdim=True).sqrt()
+        keep.append(norm > 1e-10 * size)  # what is left of the column is not round-off
+        r[j][j] = torch.where(keep[j], norm, torch.ones_like(norm))
+        q.append(torch.where(keep[j], u / r[j][j], torch.zeros_like(u)))
+    coef: list[torch.Tensor] = [None] * k
+    for j in reversed(range(k)):
+        acc = (q[j].unsqueeze(-1) * y).sum(-2)  # [*B, d]
+        for i in range(j + 1, k):
+            acc = acc - r[j][i] * coef[i]
+        coef[j] = torch.where(keep[j], acc / r[j][j], torch.zeros_like(acc))
+    return torch.stack(coef, -2)
 
 
 def rotation_matrix_to_vector(r: torch.Tensor) -> torch.Tensor:
