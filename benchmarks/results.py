@@ -316,8 +316,21 @@ def render_sim_speed(data: Path) -> str:
         f"| `parallel_speedup` (SleepingParallelEnv of 2 / one env, median of side-by-side "
         f"pairs; target >= 1.6) | {res['parallel_speedup']} | parallel {par} / single {single} "
         "steps/s |",
+        *_independent_row(res),
         "", f"Controller share of a trial's wall time: {res['controller_share']:.0%}.",
     ])  # fmt: skip
+
+
+def _independent_row(res: dict) -> list[str]:
+    if "independent_speedup" not in res:  # recorded before the benchmark measured it
+        return []
+    alone = " ".join(f"{x:g}" for x in res["independent_alone_steps_per_s"])
+    together = " ".join(f"{x:g}" for x in res["independent_together_steps_per_s"])
+    return [
+        f"| `independent_speedup` (the machine's ceiling: two unsynchronised env processes / "
+        f"one alone) | {res['independent_speedup']} | together {together} / alone {alone} "
+        "steps/s |"
+    ]
 
 
 def render_mass_estimate(data: Path) -> str:

@@ -11,6 +11,8 @@ with the nominal-motion policy) is timed in the same loop: ``env_steps_per_s`` (
 steps per wall second), ``env_overhead`` = env time / controlled-scene time for the same trial
 (target <= 1.5). ``parallel_speedup`` = throughput of a ``ParallelEnv`` of 2 over one env (both
 cores; target >= 1.6 on this 2-core machine), a `torchrl_energy.parallel.SleepingParallelEnv`.
+``independent_speedup`` is the machine's own ceiling for it: two independent processes, each
+stepping its own env with no synchronisation, over one such process alone (paired, interleaved).
 
     python benchmarks/sim_speed.py [--quick]
 
@@ -35,7 +37,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter trials, fewer repeats")
     parser.add_argument("--repeats", type=int, default=None)
+    parser.add_argument("--steps-worker", type=int, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
+    if args.steps_worker is not None:
+        return _independent_worker(args.steps_worker)
 
     import mujoco
     import torch
@@ -79,7 +84,7 @@ def main(argv: list[str] | None = None) -> dict:
         bare.append(duration / (time.perf_counter() - t0))
 
     # ParallelEnv of 2 vs one env, same policy, same number of steps per env
-    par_steps = n_steps if not args.quick else 40
+    par_steps = n_steps if not args.quick else 80
     penv = SleepingParallelEnv(
         2, functools.partial(make_env, mass=0.9, motion=motion, duration=duration)
     )
@@ -97,6 +102,16 @@ def main(argv: list[str] | None = None) -> dict:
     finally:
         penv.close()
 
+    # the ceiling: one env process alone, then two at once (no synchronisation between them)
+    alone, together = [], []
+    independent = _IndependentEnvs(2, par_steps)
+    try:
+        for _ in range(repeats):
+            alone.append(sum(independent.round(1)))
+            together.append(sum(independent.round(2)))
+    finally:
+        independent.close()
+
     rtf, bare_rtf = statistics.median(controlled), statistics.median(bare)
     env_rate = statistics.median(env_rtf)
     summary = {
@@ -105,6 +120,9 @@ def main(argv: list[str] | None = None) -> dict:
         # each parallel run against the single-env run just before it: the host's load drifts
         "parallel_speedup": round(
             statistics.median(p / s for p, s in zip(par_tp, single_tp, strict=True)), 3
+        ),
+        "independent_speedup": round(
+            statistics.median(t / a for t, a in zip(together, alone, strict=True)), 3
         ),
         "realtime_factor": round(rtf, 2),
         "bare_realtime_factor": round(bare_rtf, 2),
@@ -117,9 +135,59 @@ def main(argv: list[str] | None = None) -> dict:
         "env_realtime_factor_runs": [round(x, 2) for x in env_rtf],
         "parallel_steps_per_s": [round(x, 1) for x in par_tp],
         "single_steps_per_s": [round(x, 1) for x in single_tp],
+        "independent_alone_steps_per_s": [round(x, 1) for x in alone],
+        "independent_together_steps_per_s": [round(x, 1) for x in together],
     }
     print(json.dumps(summary))
     return summary
+
+
+class _IndependentEnvs:
+    """Env processes that each step their own env, with no synchronisation between them; a
+    round starts the chosen ones at once and returns their steps per second."""
+
+    def __init__(self, processes: int, steps: int):
+        import subprocess
+
+        cmd = [sys.executable, os.path.abspath(__file__), "--steps-worker", str(steps)]
+        self.procs = [
+            subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            for _ in range(processes)
+        ]
+        for proc in self.procs:  # each has built and warmed up its env
+            if proc.stdout.readline().strip() != "ready":
+                raise RuntimeError("independent env process did not start")
+
+    def round(self, processes: int) -> list[float]:
+        chosen = self.procs[:processes]
+        for proc in chosen:
+            proc.stdin.write("go\n")
+            proc.stdin.flush()
+        return [float(proc.stdout.readline()) for proc in chosen]
+
+    def close(self) -> None:
+        for proc in self.procs:
+            proc.stdin.close()
+            proc.wait(timeout=30)
+
+
+def _independent_worker(steps: int) -> None:
+    """One env, warmed up; each "go" line on stdin times ``steps`` steps, prints steps/s."""
+    import torch
+
+    from envs.shadow_hand.env import make_env
+    from torchrl_energy.motion import MotionPolicy, NominalMotion
+
+    torch.set_num_threads(1)
+    motion = NominalMotion("z_lift")
+    env = make_env(mass=0.9, motion=motion, duration=25.0, seed=0)
+    policy = MotionPolicy(motion, env.control_period, grasp_force=8.0)
+    env.rollout(5, policy)
+    print("ready", flush=True)
+    for _ in sys.stdin:
+        t0 = time.perf_counter()
+        env.rollout(steps, policy, break_when_any_done=False)
+        print(steps / (time.perf_counter() - t0), flush=True)
 
 
 if __name__ == "__main__":
