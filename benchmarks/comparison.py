@@ -5,10 +5,13 @@ Runs (or, with ``--summarize-only``, just reads) the sweep
     torchrl-energy sweep task=zlift_900g,xzcircle_900g,yrotate_900g seed=0,1 \\
         method=energy_tactile,energy_observed,object_observed,interaction_observed,fixed_force,\\
 feedback_ctrl_k0,feedback_ctrl_k5,feedback_ctrl_k10,feedback_ctrl_k20,feedback_ctrl_k40 \\
-        loop.trials=10 out_dir=benchmarks/out/comparison
+        loop.trials=10 loop.success_trials=0 out_dir=benchmarks/out/comparison
 
 and tabulates per method and motion the final grasp duration (mean of each run's last 3 trials,
-median over seeds) and the interaction time to the first 25 s grasp. Finished runs are skipped, so
+median over seeds) and the interaction time to the first 25 s grasp. Every run uses its whole
+budget (``loop.success_trials=0``): stopping after 3 successes would make "final" mean "the first
+3 successes in a row" for the methods that get there and hide what their controllers do next, so
+all methods are compared at the same point, trials 8-10. Finished runs are skipped, so
 rerunning resumes. ``--quick``: one seed, 6 trials.
 
 The last line of output is one JSON object.
@@ -49,7 +52,8 @@ def main(argv: list[str] | None = None) -> dict:
     if not args.summarize_only:
         cmd = [sys.executable, "-m", "torchrl_energy.cli", "sweep",
                f"task={','.join(TASKS.values())}", f"method={METHODS}", f"seed={seeds}",
-               f"loop.trials={trials}", f"out_dir={args.out}", "log.rerun=false",
+               f"loop.trials={trials}", "loop.success_trials=0", f"out_dir={args.out}",
+               "log.rerun=false",
                "log.progress=false", f"hydra.launcher.n_jobs={args.jobs}"]  # fmt: skip
         print(" ".join(cmd[2:]), flush=True)
         env = dict(os.environ, MUJOCO_GL="disable")

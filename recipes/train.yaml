@@ -19,7 +19,7 @@ loop:
   random_force_min: 2.0
   random_force_max: 12.0
   random_hold: 1.0
-  success_trials: 3
+  success_trials: 3        # 0: never stop before loop.trials
 log:
   rerun: true
   plots: true

@@ -45,6 +45,7 @@ def rows(path: Path) -> list[dict]:
         ("method.name=magic", "method.name"),
         ("planner.knots=50", "planner.knots"),
         ("loop.random_trials=11", "loop.random_trials"),
+        ("loop.success_trials=-1", "loop.success_trials"),
     ],
 )
 def test_bad_fields_fail_at_start_naming_the_field(override, field):
@@ -84,6 +85,16 @@ def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
         assert 0 < r["grasp_duration"] <= 2.0 + 1e-6
         assert 0.5 <= r["mean_force"] <= 15.0
     assert metrics[-1]["interaction_time"] == pytest.approx(sum(r["duration"] for r in metrics))
+
+
+def test_the_loop_stops_after_k_successes_or_runs_the_whole_budget(tmp_path):
+    # fixed_force at a holding force: every 2 s TINY trial holds
+    base = TINY + ["method=fixed_force", "method.fixed_force=12.0", "loop.trials=3",
+                   "log.plots=false", f"out_dir={tmp_path}"]  # fmt: skip
+    early = train(load_config(base + ["loop.success_trials=1", "run_name=a"]), echo=lambda *a: None)
+    assert [r["grasp_duration"] for r in early] == [2.0]
+    full = train(load_config(base + ["loop.success_trials=0", "run_name=b"]), echo=lambda *a: None)
+    assert [r["grasp_duration"] for r in full] == [2.0, 2.0, 2.0]
 
 
 @pytest.mark.parametrize(

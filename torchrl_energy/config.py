@@ -111,7 +111,8 @@ class LoopConfig:
     random_force_min: float = 2.0
     random_force_max: float = 12.0
     random_hold: float = 1.0  # s between random force changes
-    success_trials: int = 3  # stop once this many consecutive trials hold the target duration
+    # stop once this many consecutive trials hold the target duration; 0: run the whole budget
+    success_trials: int = 3
 
 
 @dataclasses.dataclass
@@ -205,4 +206,8 @@ def validate(cfg: TrainConfig) -> None:
         "loop.random_force_min",
         "need 0 <= random_force_min <= random_force_max",
     )
-    _check(lp.success_trials >= 1, "loop.success_trials", "must be >= 1")
+    _check(
+        lp.success_trials >= 0,
+        "loop.success_trials",
+        "must be >= 0 (0 runs all loop.trials without stopping early)",
+    )

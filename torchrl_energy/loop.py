@@ -8,7 +8,8 @@ the model is refit on all of them (hyperparameters by marginal likelihood, energ
 clipped to their 1-99% quantiles), the planner's mass prior becomes the trial's final mass
 estimate, its starting force the mean force of the last trial that held, and a checkpoint is
 written. The loop stops at the
-trial budget or once ``loop.success_trials`` consecutive trials hold for the target duration.
+trial budget or once ``loop.success_trials`` consecutive trials hold for the target duration
+(``loop.success_trials=0``: always the whole budget).
 
 Everything a trial does is a function of (seed, trial index, data so far): env seed, exploration
 seed and planner noise are reseeded per trial, so a run resumed from its last checkpoint produces
@@ -274,6 +275,8 @@ class LearningRun:
         lp = self.cfg.loop
         if self.trial >= lp.trials:
             return True
+        if lp.success_trials == 0:  # a fixed budget: every method compared at the same point
+            return False
         tail = self.metrics[-lp.success_trials :]
         target = self.cfg.task.duration - 1e-6
         return len(tail) == lp.success_trials and all(r["grasp_duration"] >= target for r in tail)
