@@ -188,3 +188,22 @@ def test_torchrl_cem_planner_runs_on_the_model_env():
     action = planner(state)["action"]
     assert action.shape == (1,) and -1 <= action.item() <= 1
     assert 0 <= env.force_from_action(action).item() <= 15
+
+
+def test_cholesky_of_a_numerically_singular_gram_gets_the_least_jitter_that_works():
+    from torchrl_energy.models.fourier import _safe_cholesky
+
+    g = torch.Generator().manual_seed(0)
+    phi = torch.randn(50, 8, generator=g, dtype=torch.float64)
+    phi = torch.cat([phi, phi[:, :4] * 3.0], -1)  # 12 features, rank 8
+    gram = (phi.T @ phi).expand(2, 12, 12).clone()
+    with pytest.raises(torch.linalg.LinAlgError):
+        torch.linalg.cholesky(gram)
+    chol = _safe_cholesky(gram)
+    assert torch.isfinite(chol).all()
+    rel = (chol @ chol.transpose(-1, -2) - gram).abs().max() / gram.diagonal(dim1=-2, dim2=-1).mean()
+    assert rel < 1e-5
+    pd = gram + torch.eye(12, dtype=torch.float64)  # positive definite: untouched
+    assert torch.equal(_safe_cholesky(pd), torch.linalg.cholesky(pd))
+    with pytest.raises(torch.linalg.LinAlgError, match="not positive definite"):
+        _safe_cholesky(torch.full((3, 3), float("nan"), dtype=torch.float64))

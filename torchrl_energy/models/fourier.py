@@ -173,7 +173,7 @@ class FourierGaussianModel(TensorDictModuleBase):
         phi = self.features(zs)
         gram = phi.T @ phi
         eye = torch.eye(self.num_features, dtype=self.dtype)
-        self.chol.copy_(torch.linalg.cholesky(gram + self.lam[:, None, None] * eye))
+        self.chol.copy_(_safe_cholesky(gram + self.lam[:, None, None] * eye))
         self.b.copy_(phi.T @ ys)
         self.yy.copy_((ys * ys).sum(0))
         self.count.fill_(len(zs))
@@ -412,6 +412,27 @@ def _chol_rank_one_update(chol: torch.Tensor, phi: torch.Tensor) -> torch.Tensor
     return torch.addcmul(chol * diag.unsqueeze(-2), tail, w.unsqueeze(-2))
 
 
+def _safe_cholesky(a: torch.Tensor, tries: int = 8) -> torch.Tensor:
+    """Cholesky factor of the SPD matrices ``a [*, M, M]``; where round-off makes one not
+    positive definite (a tiny noise-to-signal ratio over nearly collinear features: measured, a
+    learning run's hyperparameter step failed at order 124 of 256), adds the least jitter
+    1e-10, 1e-9, ... x its mean diagonal that works, as GP libraries do. Differentiable."""
+    chol, info = torch.linalg.cholesky_ex(a)
+    if not bool((info > 0).any()):
+        return chol
+    scale = a.diagonal(dim1=-2, dim2=-1).mean(-1).abs()[..., None, None]
+    eye = torch.eye(a.shape[-1], dtype=a.dtype)
+    for k in range(tries):
+        chol, info = torch.linalg.cholesky_ex(a + (1e-10 * 10**k) * scale * eye)
+        if not bool((info > 0).any()):
+            return chol
+    raise torch.linalg.LinAlgError(
+        f"model: the regularised Gram matrix is not positive definite even with jitter "
+        f"{1e-10 * 10 ** (tries - 1):g} x its diagonal; the transitions are degenerate (constant "
+        "inputs?) or not finite"
+    )
+
+
 def _log_ml_from_stats(chol, b, yy, n, lam, log_noise) -> torch.Tensor:
     """log p(y_a) of Bayesian linear regression from L_a, Phi^T y_a, y_a^T y_a: [D]."""
     m = chol.shape[-1]
@@ -427,5 +448,5 @@ def _log_ml(model: FourierGaussianModel, zs, ys, log_ls, log_signal, log_noise) 
     phi = model.features(zs, log_ls)
     lam = torch.exp(2 * (log_noise - log_signal))
     eye = torch.eye(model.num_features, dtype=phi.dtype)
-    chol = torch.linalg.cholesky(phi.T @ phi + lam[:, None, None] * eye)
+    chol = _safe_cholesky(phi.T @ phi + lam[:, None, None] * eye)
     return _log_ml_from_stats(chol, phi.T @ ys, (ys * ys).sum(0), len(zs), lam, log_noise)
