@@ -201,8 +201,8 @@ def test_cholesky_of_a_numerically_singular_gram_gets_the_least_jitter_that_work
         torch.linalg.cholesky(gram)
     chol = _safe_cholesky(gram)
     assert torch.isfinite(chol).all()
-    rel = (chol @ chol.transpose(-1, -2) - gram).abs().max() / gram.diagonal(dim1=-2, dim2=-1).mean()
-    assert rel < 1e-5
+    err = (chol @ chol.transpose(-1, -2) - gram).abs().max()
+    assert err / gram.diagonal(dim1=-2, dim2=-1).mean() < 1e-5
     pd = gram + torch.eye(12, dtype=torch.float64)  # positive definite: untouched
     assert torch.equal(_safe_cholesky(pd), torch.linalg.cholesky(pd))
     with pytest.raises(torch.linalg.LinAlgError, match="not positive definite"):
