@@ -20,6 +20,8 @@ loop:
   random_force_max: 12.0
   random_hold: 1.0
   success_trials: 3        # 0: never stop before loop.trials
+  loss_floor: true         # after a loss, never below its force x (1 + margin)
+  loss_floor_margin: 0.2
 log:
   rerun: true
   plots: true

@@ -97,6 +97,31 @@ def test_the_loop_stops_after_k_successes_or_runs_the_whole_budget(tmp_path):
     assert [r["grasp_duration"] for r in full] == [2.0, 2.0, 2.0]
 
 
+def test_a_lost_learned_trial_raises_the_force_floor_for_good(tmp_path):
+    from tensordict import TensorDict
+
+    cfg = load_config(TINY + [f"out_dir={tmp_path}", "run_name=floor", "loop.trials=5"])
+    run = LearningRun(cfg, echo=lambda *a: None)
+    run.planner.initial_force = 3.0
+
+    def lost_at(forces):
+        action = torch.zeros(len(forces), 7)
+        action[:, 6] = torch.tensor(forces)
+        return TensorDict({"action": action}, batch_size=[len(forces)])
+
+    run._raise_floor(lost_at([9.0] * 10 + [4.0] * 5 + [6.0] * 5))  # last second: mean 5 N
+    assert run.planner.f_min == pytest.approx(5.0 * 1.2)
+    assert run.planner.initial_force == pytest.approx(6.0)  # starts no lower than the floor
+    run._raise_floor(lost_at([2.0] * 20))  # a later loss lower down never lowers it
+    assert run.planner.f_min == pytest.approx(6.0)
+    run._raise_floor(lost_at([14.0] * 20))  # capped at the planner's upper bound
+    assert run.planner.f_min == pytest.approx(cfg.planner.force_max)
+    run.checkpoint()
+    cfg.resume = str(tmp_path / "floor")
+    resumed = LearningRun(cfg, echo=lambda *a: None)
+    assert resumed.restore() and resumed.planner.f_min == pytest.approx(cfg.planner.force_max)
+
+
 @pytest.mark.parametrize(
     "method", ["energy_observed", "object_observed", "interaction_observed", "feedback_ctrl"]
 )

@@ -113,6 +113,11 @@ class LoopConfig:
     random_hold: float = 1.0  # s between random force changes
     # stop once this many consecutive trials hold the target duration; 0: run the whole budget
     success_trials: int = 3
+    # after a learned trial loses the object, the planner never again goes below the mean force
+    # of its last second x (1 + margin): the effort term otherwise lowers F* trial after trial
+    # until the grasp is lost, and the model learns a slip only once it has happened
+    loss_floor: bool = True
+    loss_floor_margin: float = 0.2
 
 
 @dataclasses.dataclass
@@ -205,6 +210,11 @@ def validate(cfg: TrainConfig) -> None:
         0 <= lp.random_force_min <= lp.random_force_max,
         "loop.random_force_min",
         "need 0 <= random_force_min <= random_force_max",
+    )
+    _check(
+        0 <= lp.loss_floor_margin <= 2,
+        "loop.loss_floor_margin",
+        "must be in [0, 2] (a fraction of the force at the loss)",
     )
     _check(
         lp.success_trials >= 0,

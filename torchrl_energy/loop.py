@@ -7,7 +7,8 @@ pMPC on the learned model. After every trial the transitions join a ``TensorDict
 the model is refit on all of them (hyperparameters by marginal likelihood, energy states
 clipped to their 1-99% quantiles), the planner's mass prior becomes the trial's final mass
 estimate, its starting force the mean force of the last trial that held, and a checkpoint is
-written. The loop stops at the
+written. A learned trial that loses the object raises the planner's lower force bound for good
+to the mean force of its last second x (1 + ``loop.loss_floor_margin``). The loop stops at the
 trial budget or once ``loop.success_trials`` consecutive trials hold for the target duration
 (``loop.success_trials=0``: always the whole budget).
 
@@ -55,7 +56,7 @@ from torchrl_energy.transforms import (
 
 __all__ = ["CheckpointError", "EnvFault", "LearningRun", "make_base_env", "train"]
 
-CHECKPOINT_VERSION = 1
+CHECKPOINT_VERSION = 2
 
 
 class CheckpointError(RuntimeError):
@@ -226,15 +227,28 @@ class LearningRun:
             ref = float(traj["next", "energy", "mass_reference"][-1])
             if ref > 0:
                 self.planner.reference_prior = ref
-            if not bool(traj["next", "terminated"].any()):
+            lost = bool(traj["next", "terminated"].any())
+            if not lost:
                 # the next trial starts from the force that held this one, not from scratch
                 self.planner.initial_force = float(traj["action"][:, 6].mean())
+            elif cfg.loop.loss_floor and k >= cfg.loop.random_trials:
+                self._raise_floor(traj)
         row = self._metrics(traj, k, collect_s, fit_stats)
         self.metrics.append(row)
         if self.recorder is not None:
             self.recorder.log_trial(traj, row, self.interaction - row["duration"])
         self.trial += 1
         return row
+
+    def _raise_floor(self, traj: TensorDictBase) -> None:
+        """A learned trial lost the object: its last second's mean force, plus the margin,
+        becomes the planner's lower bound for every later trial (never lowered again)."""
+        steps = max(1, int(round(1.0 / self.cfg.task.control_period)))
+        at_loss = float(traj["action"][-steps:, 6].mean())
+        floor = min(at_loss * (1 + self.cfg.loop.loss_floor_margin), self.planner.f_max)
+        if floor > self.planner.f_min:
+            self.planner.f_min = floor
+            self.planner.initial_force = max(self.planner.initial_force, floor)
 
     def _metrics(self, traj: TensorDictBase, k: int, collect_s: float, fit: dict) -> dict:
         nxt = traj["next"]
@@ -260,6 +274,7 @@ class LearningRun:
             "mean_force": round(float(traj["action"][:, 6].mean()), 3),
             # a real hand may not measure slip (NaN): None in the metrics, not NaN
             "max_slip_mm": _finite(float(nxt["privileged", "slip"].max()), 3),
+            "force_floor": round(self.planner.f_min, 3),  # after this trial
             "model_nll": round(fit["nll_per_point"], 4) if "nll_per_point" in fit else None,
             "model_points": fit.get("points"),
             "planner_latency_ms_p50": (
@@ -291,6 +306,7 @@ class LearningRun:
             "model": self.model.state_dict(),
             "reference_prior": self.planner.reference_prior,
             "initial_force": self.planner.initial_force,
+            "force_floor": self.planner.f_min,
             "data": self.buffer[:] if len(self.buffer) else None,
             "torch_rng": torch.get_rng_state(),
         }
@@ -330,6 +346,7 @@ class LearningRun:
         self.model.load_state_dict(state["model"])
         self.planner.reference_prior = state["reference_prior"]
         self.planner.initial_force = state["initial_force"]
+        self.planner.f_min = state["force_floor"]
         if state["data"] is not None:
             self.buffer.extend(state["data"])
         torch.set_rng_state(state["torch_rng"])
