@@ -2,7 +2,7 @@
 
 Runs (or, with ``--summarize-only``, just reads) the sweep
 
-    torchrl-energy sweep task=zlift_900g,xzcircle_900g,yrotate_900g seed=0,1 \\
+    torchrl-energy sweep task=zlift_900g,xzcircle_900g,yrotate_900g seed=0,1,2 \\
         method=energy_tactile,energy_observed,object_observed,interaction_observed,fixed_force,\\
 feedback_ctrl_k0,feedback_ctrl_k5,feedback_ctrl_k10,feedback_ctrl_k20,feedback_ctrl_k40 \\
         loop.trials=10 loop.success_trials=0 out_dir=benchmarks/out/comparison
@@ -39,6 +39,11 @@ def _final(rows: list[dict]) -> float:
     return sum(r["grasp_duration"] for r in tail) / len(tail)
 
 
+def _final_force(rows: list[dict]) -> float:
+    tail = rows[-3:]
+    return sum(r["mean_force"] for r in tail) / len(tail)
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
@@ -46,7 +51,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--out", default="benchmarks/out/comparison")
     p.add_argument("--jobs", type=int, default=2)
     args = p.parse_args(argv)
-    seeds = "0" if args.quick else "0,1"
+    seeds = "0" if args.quick else "0,1,2"
     trials = 6 if args.quick else 10
     start = time.time()
     if not args.summarize_only:
@@ -61,13 +66,14 @@ def main(argv: list[str] | None = None) -> dict:
     table = {}
     for motion, task in TASKS.items():
         for method in METHODS.split(","):
-            finals, firsts = [], []
+            finals, firsts, forces = [], [], []
             for seed in seeds.split(","):
                 path = os.path.join(args.out, f"{task}_{method}_seed{seed}", "metrics.jsonl")
                 if not os.path.exists(path):
                     continue
                 rows = [json.loads(line) for line in open(path) if line.strip()]
                 finals.append(_final(rows))
+                forces.append(_final_force(rows))
                 first = next(
                     (r["interaction_time"] for r in rows if r["grasp_duration"] >= 25.0 - 1e-6),
                     None,
@@ -76,6 +82,7 @@ def main(argv: list[str] | None = None) -> dict:
             if finals:
                 table.setdefault(method, {})[motion] = {
                     "final_grasp_duration": round(statistics.median(finals), 2),
+                    "final_force": round(statistics.median(forces), 2),
                     "first_25s": [f for f in firsts],
                     "seeds": len(finals),
                 }

@@ -38,6 +38,8 @@ sys.path.insert(0, str(ROOT))
 import comparison  # noqa: E402
 import study  # noqa: E402
 
+from torchrl_energy.config import LEARNING_METHODS  # noqa: E402
+
 ROW_KEYS = ("trial", "policy", "grasp_duration", "interaction_time", "mass_estimate_final",
             "true_mass", "mass_rel_err", "mean_force", "max_slip_mm")  # fmt: skip
 # benchmark -> (arguments of the full run, arguments of --quick)
@@ -177,14 +179,19 @@ def comparison_table(runs: dict) -> tuple[str, dict]:
         for motion, task in comparison.TASKS.items():
             if task in by_task:
                 finals = [comparison._final(r) for r in by_task[task]]
-                table.setdefault(method, {})[motion] = (statistics.median(finals), len(finals))
+                forces = [comparison._final_force(r) for r in by_task[task]]
+                table.setdefault(method, {})[motion] = (
+                    statistics.median(finals),
+                    len(finals),
+                    statistics.median(forces),
+                )
     lines = [
         "| method | " + " | ".join(motions) + " | seeds |",
         "|---|" + "---|" * (len(motions) + 1),
     ]
     for method, row in table.items():
-        cells = [f"{row[m][0]:.1f} s" if m in row else "-" for m in motions]
-        seeds = max(n for _, n in row.values())
+        cells = [f"{row[m][0]:.1f} s / {row[m][2]:.1f} N" if m in row else "-" for m in motions]
+        seeds = max(v[1] for v in row.values())
         lines.append(f"| {method} | " + " | ".join(cells) + f" | {seeds} |")
     return "\n".join(lines), table
 
@@ -195,25 +202,40 @@ def render_comparison(data: Path) -> str:
     ours, upper = table.get("energy_tactile", {}), table.get("interaction_observed", {})
     feedback = {k: v for k, v in table.items() if k.startswith("feedback_ctrl")}
     objective = table.get("object_observed", {})
-    within, beats_fb, beats_obj = [], [], []
+    within, beats_fb, beats_obj, ties = [], [], [], []
     for m in comparison.TASKS:
         if m not in ours:
             continue
         o = ours[m][0]
         if m in upper and o >= 0.9 * upper[m][0]:
             within.append(m)
-        best = max((v[m][0] for v in feedback.values() if m in v), default=-math.inf)
-        if o > best:
+        best = max((v[m][0] for v in feedback.values() if m in v), default=math.inf)
+        if o > best:  # no Feedback-Ctrl run on a motion: nothing beaten there
             beats_fb.append(m)
         if m in objective and o > objective[m][0]:
             beats_obj.append(m)
+        elif m in objective and o == objective[m][0]:
+            ties.append(m)
     lines = [md, "",
-             "Final grasp duration = mean of a run's last 3 trials, median over seeds.", "",
+             "Cells: final grasp duration (mean of a run's last 3 trials) / mean F* over those "
+             "trials, each the median over seeds.", "",
              f"- Energy-Tactile within 10% of Interaction-Observed's final duration: "
              f"{len(within)} of 3 motions ({', '.join(within) or 'none'}).",
              f"- Beats the best Feedback-Ctrl gain: {len(beats_fb)} of 3 "
              f"({', '.join(beats_fb) or 'none'}); beats Object-Observed: {len(beats_obj)} of 3 "
-             f"({', '.join(beats_obj) or 'none'}) (target: each on at least 2 of 3)."]  # fmt: skip
+             f"({', '.join(beats_obj) or 'none'}) (target: each on at least 2 of 3)"
+             + (f"; equal to Object-Observed on {', '.join(ties)}." if ties else ".")]  # fmt: skip
+    lost = []
+    for method, by_task in runs.items():
+        learned = [r for rows in by_task.values() for run in rows for r in run
+                   if r.get("policy") == "learned"]  # fmt: skip
+        if method in LEARNING_METHODS and learned:
+            n = sum(r["grasp_duration"] < 25.0 - 1e-6 for r in learned)
+            lost.append(f"{method} {n} of {len(learned)}")
+    if lost:
+        lines.append(
+            f"- Learned trials that lost the object, all motions and seeds: {'; '.join(lost)}."
+        )
     return "\n".join(lines)
 
 

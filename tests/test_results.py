@@ -80,9 +80,17 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
             0,
             [row(k, 25.0 * (k + 1), d, 8.0) for k, d in enumerate(durations)],
         )
+    for method, force in (("energy_tactile", 5.0), ("object_observed", 14.0)):  # both hold
+        write_run(
+            comp_dir,
+            "xzcircle_900g",
+            method,
+            0,
+            [row(k, 25.0 * (k + 1), 25.0, force) for k in range(3)],
+        )
     data = tmp_path / "data"
     found = results.collect(out, data)
-    assert found["study_runs"] == 3 and found["comparison_runs"] == 4
+    assert found["study_runs"] == 3 and found["comparison_runs"] == 6
     doc = tmp_path / "RESULTS.md"
     doc.write_text(TEMPLATE)
     assert results.render(data, doc) == ["study", "comparison"]
@@ -92,13 +100,16 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
     # final forces 9/11/4 -> 9
     assert "| zlift_900g | 3 | 2 | 30.0 | 4.0% | 9.00 |" in text
     assert "3 runs (3 seeds per pair" in text
-    # comparison: mean of the last 3 trials
-    assert "| energy_tactile | 25.0 s | - | - | 1 |" in text
-    assert "| interaction_observed | 23.3 s | - | - | 1 |" in text
-    assert "| object_observed | 12.0 s | - | - | 1 |" in text
+    # comparison: mean of the last 3 trials / their mean force
+    assert "| energy_tactile | 25.0 s / 8.0 N | 25.0 s / 5.0 N | - | 1 |" in text
+    assert "| interaction_observed | 23.3 s / 8.0 N | - | - | 1 |" in text
+    assert "| object_observed | 12.0 s / 8.0 N | 25.0 s / 14.0 N | - | 1 |" in text
     assert (
         "Beats the best Feedback-Ctrl gain: 1 of 3 (z_lift); beats Object-Observed: 1 of 3" in text
     )
+    assert "equal to Object-Observed on xz_circle." in text  # a tie is not a win
+    # learned trials under 25 s (feedback_ctrl does not learn: not counted)
+    assert "energy_tactile 0 of 6; object_observed 3 of 6; interaction_observed 1 of 3." in text
     for png in ("study.png", "study_pairs.png", "study_forces.png"):
         assert (tmp_path / png).stat().st_size > 10_000
 

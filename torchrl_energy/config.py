@@ -69,10 +69,10 @@ class MethodConfig:
     fixed_force: float = 5.0  # N (fixed_force)
     base_force: float = 4.0  # N (feedback_ctrl F0)
     gain: float = 10.0  # N per unit relative mass deviation (feedback_ctrl)
-    energy_scale: float = 0.05  # J (cost)
+    energy_scale: float = 0.01  # J (cost): an energy residual of this size costs 1 per step
     effort_weight: float = 1.0  # cost of (F*/force_scale)^2 per step
     force_scale: float = 10.0  # N
-    state_scale: float = 0.005  # m: the observed-state costs' unit (object_/interaction_observed)
+    state_scale: float = 0.001  # m: the observed-state costs' unit (object_/interaction_observed)
     height_goal: float = 0.2  # m above the start: object_observed maximises height towards it
 
 
