@@ -1,11 +1,13 @@
 """The paper's simulation study (Fig. 5): 3 masses x 3 motions x N learn-from-scratch runs.
 
-Runs ``torchrl-energy sweep task=<the 9 tasks> seed=0..N-1 method=energy_tactile`` (parallel over
-``--jobs`` with joblib; a cluster with ``--launcher submitit_slurm``) into ``--out``, then
-summarises every pair from the run directories: runs that reached a 25 s grasp, median interaction
-time to the first one (a run that never got there counts as infinite), median final mass-estimate
-error and final force. Finished runs are skipped: rerunning resumes the study, and ``--seeds``
-can grow it. ``--summarize-only`` regenerates the table from existing run directories.
+Runs ``torchrl-energy sweep task=<the 9 tasks> seed=0..N-1 method=energy_tactile loop.trials=10
+loop.success_trials=0`` (parallel over ``--jobs`` with joblib; a cluster with ``--launcher
+submitit_slurm``) into ``--out``, then summarises every pair from the run directories: runs that
+reached a 25 s grasp, median interaction time to the first one (a run that never got there counts
+as infinite), median final mass-estimate error and final force. Every run uses its whole trial
+budget: "final" is the end of the budget, not the first 3 successes in a row (the learned force
+keeps settling after those). Finished runs are skipped: rerunning resumes the study, and
+``--seeds`` can grow it. ``--summarize-only`` regenerates the table from existing run directories.
 
     python benchmarks/study.py [--seeds 20] [--quick] [--summarize-only]
 
@@ -244,7 +246,8 @@ def main(argv: list[str] | None = None) -> dict:
     if not args.summarize_only:
         cmd = [sys.executable, "-m", "torchrl_energy.cli", "sweep", f"task={','.join(TASKS)}",
                f"seed={','.join(str(s) for s in range(seeds))}", "method=energy_tactile",
-               f"loop.trials={trials}", f"out_dir={args.out}", "log.rerun=false",
+               f"loop.trials={trials}", "loop.success_trials=0", f"out_dir={args.out}",
+               "log.rerun=false",
                "log.progress=false", f"hydra/launcher={args.launcher}"]  # fmt: skip
         if args.launcher == "joblib":
             cmd.append(f"hydra.launcher.n_jobs={args.jobs}")

@@ -421,9 +421,11 @@ def test_learning_loop_through_the_hardware_env_matches_the_sim(tmp_path):
     from torchrl_energy.config import load_config
     from torchrl_energy.loop import train
 
+    # the recipe's planner (64 candidates, 4 iterations): a 16-candidate, 2-iteration CEM ranks
+    # its few elites on differences of 1e-7 and gave 10.4 vs 8.3 N for the same trial
     tiny = ["task.duration=2.0", "loop.trials=2", "model.num_features=32",
-            "model.iterations=10", "planner.candidates=16", "planner.iterations=2",
-            "log.rerun=false", "log.plots=false", f"out_dir={tmp_path}"]  # fmt: skip
+            "model.iterations=10", "log.rerun=false", "log.plots=false",
+            f"out_dir={tmp_path}"]  # fmt: skip
     hw = train(load_config([*tiny, "env=hardware_sim", "run_name=hw"]), echo=lambda *_: None)
     sim = train(load_config([*tiny, "run_name=sim"]), echo=lambda *_: None)
     assert len(hw) == len(sim) == 2
