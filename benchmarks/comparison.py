@@ -34,14 +34,18 @@ METHODS = (
 TASKS = {"z_lift": "zlift_900g", "xz_circle": "xzcircle_900g", "y_rotate": "yrotate_900g"}
 
 
-def _final(rows: list[dict]) -> float:
+def _tail_mean(rows: list[dict], key: str) -> float:
+    """Mean of ``key`` over a run's last 3 trials (its "final" value)."""
     tail = rows[-3:]
-    return sum(r["grasp_duration"] for r in tail) / len(tail)
+    return sum(r[key] for r in tail) / len(tail)
+
+
+def _final(rows: list[dict]) -> float:
+    return _tail_mean(rows, "grasp_duration")
 
 
 def _final_force(rows: list[dict]) -> float:
-    tail = rows[-3:]
-    return sum(r["mean_force"] for r in tail) / len(tail)
+    return _tail_mean(rows, "mean_force")
 
 
 def main(argv: list[str] | None = None) -> dict:

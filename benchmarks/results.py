@@ -230,7 +230,7 @@ def render_comparison(data: Path) -> str:
         learned = [r for rows in by_task.values() for run in rows for r in run
                    if r.get("policy") == "learned"]  # fmt: skip
         if method in LEARNING_METHODS and learned:
-            n = sum(r["grasp_duration"] < 25.0 - 1e-6 for r in learned)
+            n = sum(r["grasp_duration"] < study.TARGET - 1e-6 for r in learned)
             lost.append(f"{method} {n} of {len(learned)}")
     if lost:
         lines.append(
