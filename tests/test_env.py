@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 
 import mujoco
 import numpy as np
@@ -71,6 +72,8 @@ def test_check_env_specs_and_partial_reset_in_a_parallel_env_of_two_masses():
     )
     try:
         check_env_specs(penv)
+        if hasattr(os, "SCHED_BATCH"):  # workers give up wake-up preemption (parallel.py)
+            assert [os.sched_getscheduler(w.pid) for w in penv._workers] == [os.SCHED_BATCH] * 2
         td = penv.reset()
         assert td["privileged", "mass"].squeeze(-1).tolist() == pytest.approx([0.1, 0.9])
         rollout = penv.rollout(4, constant_force(6.0))

@@ -6,11 +6,19 @@ on 2 cores), the spinning parent takes a core from a worker: measured, a ``Paral
 Hand envs gave 0.95x the throughput of one env. Polling with short sleeps is not enough either
 (every wake-up preempts a worker: 1.25x at 0.2 ms, 1.5x at 1 ms). This subclass first sleeps
 through most of the expected step time (``first_sleep`` x an estimate from past waits), then polls
-the same flags every ``poll_interval``; every other behaviour of ``ParallelEnv`` is kept.
+the same flags every ``poll_interval``.
+
+Second trap: the parent hands each step to the workers through a pipe write, and Linux wakes the
+worker on the writer's CPU and lets it preempt the writer, so the parent's write to the second
+worker waits behind the first worker (measured: the two writes took 0.8-2.5 ms per step of a
+~5 ms env step). The workers therefore run under ``SCHED_BATCH`` (Linux; unprivileged: it only
+gives up wake-up preemption, their share of the CPU is unchanged): the writes then take 0.12-0.17
+ms. Every other behaviour of ``ParallelEnv`` is kept.
 """
 
 from __future__ import annotations
 
+import os
 import time
 
 from torchrl.envs import ParallelEnv
@@ -24,6 +32,16 @@ class SleepingParallelEnv(ParallelEnv):
     poll_interval: float = 1e-4  # s
     first_sleep: float = 0.85  # fraction of the mean wait slept before polling
     _expected_wait: float = 0.0
+    batch_scheduled_workers: bool = True  # SCHED_BATCH for the workers (see the module docstring)
+
+    def _start_workers(self) -> None:
+        super()._start_workers()
+        if self.batch_scheduled_workers and hasattr(os, "SCHED_BATCH"):
+            for worker in self._workers:
+                try:
+                    os.sched_setscheduler(worker.pid, os.SCHED_BATCH, os.sched_param(0))
+                except OSError:  # not permitted here (a sandbox): keep the default policy
+                    pass
 
     def _wait_for_workers(self, workers_range):
         flags = getattr(self, "_shm_done_flags", None)
