@@ -8,7 +8,13 @@ whole run. Run directories go to ``--out``; ``torchrl-energy plot`` overlays the
 stops each run at its first 25 s grasp (the headline is unchanged; the final mass error and force
 are then that trial's), so the 9 runs finish in about a minute on 2 cores.
 
-    python benchmarks/learning.py [--quick] [--seeds 3] [--trials 10] [--workers 2]
+``--whole-runs`` adds, per motion, one whole learning run of 10 trials (seed 0, no early stop),
+each process pinned to one core (``--workers`` at once): ``whole_runs`` gives each one's final
+grasp duration and force (means of its last 3 trials, where the forces have settled; they differ
+by motion) and learned trials that lost the object, and ``wall_s_whole_run`` the median wall time
+of a run (target: under a minute on one core).
+
+    python benchmarks/learning.py [--quick] [--whole-runs] [--seeds 3] [--trials 10] [--workers 2]
 
 The last line of output is one JSON object.
 """
@@ -32,6 +38,11 @@ if os.environ.get("LEARN_TASKS"):
     TASKS = {k: v for k, v in TASKS.items() if k in os.environ["LEARN_TASKS"].split(",")}
 
 
+def _pin(cores) -> None:
+    """Pool initialiser: this worker process runs on one core of its own."""
+    os.sched_setaffinity(0, {cores.get()})
+
+
 def _run(args: tuple) -> dict:
     from torchrl_energy.config import load_config
     from torchrl_energy.loop import summarize, train
@@ -45,6 +56,13 @@ def _run(args: tuple) -> dict:
     metrics = train(cfg, echo=lambda *a: None)
     s = summarize(metrics, cfg.task.duration)
     s.update(task=task, seed=seed, wall_s=time.perf_counter() - t0, run_dir=f"{out}/{cfg.run_name}")
+    tail = metrics[-3:]
+    s["tail_duration"] = sum(r["grasp_duration"] for r in tail) / len(tail)
+    s["tail_force"] = sum(r["mean_force"] for r in tail) / len(tail)
+    s["learned_trials"] = sum(r["policy"] == "learned" for r in metrics)
+    s["lost_learned"] = sum(
+        r["policy"] == "learned" and r["grasp_duration"] < cfg.task.duration - 1e-6 for r in metrics
+    )
     return s
 
 
@@ -53,6 +71,10 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument(
         "--quick", action="store_true",
         help="3 seeds, 10 trials, each run stops at its first 25 s grasp (loop.success_trials=1)",
+    )  # fmt: skip
+    parser.add_argument(
+        "--whole-runs", action="store_true",
+        help="also one whole 10-trial run per motion, each on a core of its own",
     )  # fmt: skip
     parser.add_argument("--seeds", type=int, default=None)
     parser.add_argument("--trials", type=int, default=None)
@@ -102,8 +124,46 @@ def main(argv: list[str] | None = None) -> dict:
         ],
         "wall_s": round(time.time() - start, 1),
     }
+    if args.whole_runs:
+        summary.update(_whole_runs(args))
     print(json.dumps(summary))
     return summary
+
+
+def _whole_runs(args) -> dict:
+    """One whole fixed-budget run per motion, each worker process pinned to a core of its own."""
+    import multiprocessing as mp
+
+    workers = min(args.workers, len(os.sched_getaffinity(0)))
+    cores = mp.get_context("spawn").Queue()
+    for core in sorted(os.sched_getaffinity(0))[:workers]:
+        cores.put(core)
+    extra = ["loop.success_trials=0", *args.overrides]
+    jobs = [(t, 0, 10, f"{args.out}/whole", extra) for t in TASKS.values()]
+    with ProcessPoolExecutor(
+        max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_pin,
+        initargs=(cores,),
+    ) as pool:  # fmt: skip
+        runs = list(pool.map(_run, jobs))
+    rows = [
+        {
+            "motion": motion,
+            "trials": r["trials"],
+            "final_duration": round(r["tail_duration"], 2),
+            "final_force": round(r["tail_force"], 2),
+            "lost_learned": r["lost_learned"],
+            "learned_trials": r["learned_trials"],
+            "wall_s": round(r["wall_s"], 1),
+        }
+        for motion, r in zip(TASKS, runs, strict=True)
+    ]
+    for row in rows:
+        print(json.dumps(row))
+    return {
+        "whole_runs": rows,
+        "wall_s_whole_run": round(statistics.median(r["wall_s"] for r in runs), 1),
+        "whole_run_workers": workers,
+    }
 
 
 if __name__ == "__main__":

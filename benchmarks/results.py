@@ -49,7 +49,7 @@ BENCHMARKS = {
     "mass_estimate": ([], ["--quick"]),
     "model": ([], ["--quick"]),
     "planner": ([], ["--quick"]),
-    "learning": (["--quick"], ["--quick"]),
+    "learning": (["--quick", "--whole-runs"], ["--quick"]),
     "hardware_loop": ([], ["--quick"]),
     "study": (["--seeds", "20"], ["--quick"]),
     "comparison": ([], ["--quick"]),
@@ -253,7 +253,9 @@ HEADLINES = {
                 ("gradient p50 / p99 (ms)", ("gradient_p50_ms", "gradient_p99_ms"), ""),
                 ("speed-up vs torchrl CEMPlanner", "speedup_vs_torchrl", ""),
                 ("cost ratio vs torchrl CEMPlanner", "cost_ratio_vs_torchrl", "<= 1")],
-    "learning": [("wall time of one learning run (s)", "wall_s_per_run", "< 60")],
+    "learning": [("wall time of a whole 10-trial learning run, one core (s)", "wall_s_whole_run",
+                  "< 60"),
+                 ("wall time of a --quick run (to its first 25 s grasp, s)", "wall_s_per_run", "")],
     "hardware_loop": [("sustained loop rate (Hz)", "rate_hz", ">= 100"),
                       ("protocol round trip p99 (ms)", "p99_ms", "< 5"),
                       ("force-limit violations", "force_limit_violations", "0")],
@@ -427,9 +429,20 @@ def render_learning(data: Path) -> str:
         t = "never" if m["median_time_to_25s"] is None else m["median_time_to_25s"]
         lines.append(f"| {m['mass']} | {m['motion']} | {m['seeds']} | {m['reached_25s']} | {t} | "
                      f"{_pct(m['final_mass_rel_err'])} | {m['final_force']} |")  # fmt: skip
-    lines += ["", f"Wall time of one learning run (median): {res['wall_s_per_run']} s; all "
-              f"{len(res['runs'])} runs: {res['wall_s']} s on 2 processes (target: a run of 10 "
-              "trials under a minute on one core)."]  # fmt: skip
+    lines += ["", f"Wall time of one run to its first 25 s grasp (median): {res['wall_s_per_run']} "
+              f"s; all {len(res['runs'])} runs: {res['wall_s']} s on 2 processes."]  # fmt: skip
+    if "whole_runs" in res:
+        lines += ["", "Whole learning runs (10 trials, seed 0, no early stop), each process on a "
+                  f"core of its own, {res['whole_run_workers']} at once; final = mean of the last "
+                  "3 trials:", "",
+                  "| motion | final grasp duration (s) | final force (N) | learned trials lost "
+                  "| wall (s) |", "|---|---|---|---|---|"]  # fmt: skip
+        for r in res["whole_runs"]:
+            lost = f"{r['lost_learned']} of {r['learned_trials']}"
+            lines.append(f"| {r['motion']} | {r['final_duration']} | {r['final_force']} | "
+                         f"{lost} | {r['wall_s']} |")  # fmt: skip
+        lines += ["", f"Wall time of a whole 10-trial run (median): {res['wall_s_whole_run']} s "
+                  "(target: under a minute on one core)."]  # fmt: skip
     return "\n".join(lines)
 
 

@@ -25,4 +25,5 @@ loop:
 log:
   rerun: true
   plots: true
+  plot_every_s: 30.0       # s of wall time between redraws of learning.png, and at the end
   progress: true

@@ -419,23 +419,42 @@ def test_a_sensor_dropout_reaches_the_energy_transform_flagged_never_as_nan():
 # --- the learning loop through env=hardware_sim ---
 def test_learning_loop_through_the_hardware_env_matches_the_sim(tmp_path):
     from torchrl_energy.config import load_config
-    from torchrl_energy.loop import train
+    from torchrl_energy.loop import _clip_states, train
+    from torchrl_energy.models import FourierGaussianModel
 
-    # the recipe's planner (64 candidates, 4 iterations): a 16-candidate, 2-iteration CEM ranks
-    # its few elites on differences of 1e-7 and gave 10.4 vs 8.3 N for the same trial
     tiny = ["task.duration=2.0", "loop.trials=2", "model.num_features=32",
             "model.iterations=10", "log.rerun=false", "log.plots=false",
             f"out_dir={tmp_path}"]  # fmt: skip
-    hw = train(load_config([*tiny, "env=hardware_sim", "run_name=hw"]), echo=lambda *_: None)
+    cfg_hw = load_config([*tiny, "env=hardware_sim", "run_name=hw"])
+    hw = train(cfg_hw, echo=lambda *_: None)
     sim = train(load_config([*tiny, "run_name=sim"]), echo=lambda *_: None)
     assert len(hw) == len(sim) == 2
     # the random trial sees the same physics: equal to float32 rounding
     assert hw[0]["grasp_duration"] == sim[0]["grasp_duration"]
     assert abs(hw[0]["mean_force"] - sim[0]["mean_force"]) < 1e-3
     assert abs(hw[0]["mass_estimate_final"] - sim[0]["mass_estimate_final"]) < 1e-3
-    # the planner's elite ranking amplifies 1e-7 differences of the states: "within noise"
-    assert hw[1]["grasp_duration"] == sim[1]["grasp_duration"]
-    assert abs(hw[1]["mean_force"] - sim[1]["mean_force"]) < 0.1 * sim[1]["mean_force"]
+    # ... and its data teach the same model: fitted on each path's first trial, the two predict
+    # the same next states (the data differ by ~1e-7: float32 transport, FK contact points)
+    data = {}
+    for name in ("hw", "sim"):
+        stored = torch.load(tmp_path / name / "checkpoint.pt", weights_only=False)["data"]
+        data[name] = stored[: int(round(hw[0]["duration"] / 0.1))]
+    assert (data["hw"]["energy", "state"] - data["sim"]["energy", "state"]).abs().max() < 1e-5
+    preds = []
+    for name in ("hw", "sim"):
+        model = FourierGaussianModel(state_dim=10, num_features=32, seed=cfg_hw.seed)
+        model.fit(_clip_states(data[name], cfg_hw.model.clip_quantile), iterations=10,
+                  lr=cfg_hw.model.learning_rate)  # fmt: skip
+        preds.append(model.predict(data["sim"]["energy", "state"], data["sim"]["action"]))
+    for a, b in zip(preds[0], preds[1], strict=True):
+        assert torch.allclose(a, b, rtol=1e-3, atol=1e-6)
+    # The learned trial: both hold and estimate the same mass. Their forces are not compared:
+    # with 20 points of data the planner's cost is flat in F*, so CEM's elite ranking and
+    # Adam's first, sign-like steps turn those 1e-7 state differences into forces at opposite
+    # rate limits (measured: 7.27 vs 9.77 N at the second learned step; trial means 11.1 vs 12.3
+    # N with the gradient planner, 11.6 vs 13.5 N with CEM).
+    assert hw[1]["policy"] == sim[1]["policy"] == "learned"
+    assert hw[1]["grasp_duration"] == sim[1]["grasp_duration"] == 2.0
     assert abs(hw[1]["mass_estimate_final"] - sim[1]["mass_estimate_final"]) < 0.02
 
 

@@ -81,6 +81,10 @@ def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
     )
     assert verify.returncode == 0, verify.stderr
     assert len(rows(run)) == 3
+    # the checkpoint holds the stored steps, not the replay buffer's whole preallocated storage
+    stored = sum(v.numel() * v.element_size() for v in torch.load(
+        run / "checkpoint.pt", weights_only=False)["data"].values(True, True))  # fmt: skip
+    assert (run / "checkpoint.pt").stat().st_size < stored + 5e6
     for r in metrics:
         assert 0 < r["grasp_duration"] <= 2.0 + 1e-6
         assert 0.5 <= r["mean_force"] <= 15.0

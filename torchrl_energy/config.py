@@ -124,6 +124,7 @@ class LoopConfig:
 class LogConfig:
     rerun: bool = True
     plots: bool = True
+    plot_every_s: float = 30.0  # s of wall time between redraws of learning.png (and at the end)
     progress: bool = True
 
 
@@ -220,4 +221,9 @@ def validate(cfg: TrainConfig) -> None:
         lp.success_trials >= 0,
         "loop.success_trials",
         "must be >= 0 (0 runs all loop.trials without stopping early)",
+    )
+    _check(
+        cfg.log.plot_every_s >= 0,
+        "log.plot_every_s",
+        "must be >= 0 s (0 redraws learning.png after every trial)",
     )

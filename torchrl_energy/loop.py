@@ -307,7 +307,9 @@ class LearningRun:
             "reference_prior": self.planner.reference_prior,
             "initial_force": self.planner.initial_force,
             "force_floor": self.planner.f_min,
-            "data": self.buffer[:] if len(self.buffer) else None,
+            # a clone: the slice is a view of the whole preallocated storage (1e6 rows), which
+            # torch.save would write out in full (measured: 117 MB for 2282 stored steps)
+            "data": self.buffer[:].clone() if len(self.buffer) else None,
             "torch_rng": torch.get_rng_state(),
         }
         tmp = self.dir / "checkpoint.pt.tmp"
@@ -367,6 +369,7 @@ class LearningRun:
             for row in self.metrics:
                 fh.write(json.dumps(row) + "\n")
         start = time.perf_counter()
+        last_plot = -math.inf
         while not self.done():
             row = self.run_trial()
             with open(self.dir / "metrics.jsonl", "a") as fh:
@@ -374,9 +377,14 @@ class LearningRun:
             self.checkpoint()
             if self.cfg.log.progress:
                 self.echo(progress_line(row, self.cfg))
-            if self.cfg.log.plots:
+            # the PNG is redrawn at most every log.plot_every_s (a redraw costs ~0.4 s, 7% of a
+            # short run's wall time) and always after the last trial
+            if self.cfg.log.plots and (
+                self.done() or time.perf_counter() - last_plot >= self.cfg.log.plot_every_s
+            ):
                 plot_learning([self.metrics], self.dir / "learning.png", self.cfg.task.duration,
                               title=self.cfg.run_name)  # fmt: skip
+                last_plot = time.perf_counter()
         if self.recorder is not None:
             self.recorder.close()
         self.env.close()  # a hardware env says goodbye and stops a server it started

@@ -265,27 +265,36 @@ class PMPC(TensorDictModuleBase):
         return {k: v.to(dtype).contiguous() for k, v in prep.items()}
 
     def _particle_cost(self, prep: dict, forces: torch.Tensor) -> torch.Tensor:
-        """Mean (+ risk x std) over particles of the summed expected cost: [*B, C]."""
-        out = prep["out"]
-        p = out.shape[0]
+        """Mean (+ risk x std) over particles of the summed expected cost: [*B, C].
+
+        The loop over the horizon is what a planning call spends its time in, so it is written as
+        few large ops: the candidates of every batch element in one row dimension N, the inputs'
+        share of every step's phases computed once per call, one fused multiply-add for the next
+        state, the cost of all H imagined states after the loop (9.2 -> 7.0-7.8 ms a call)."""
+        out = prep["out"]  # [P, M, D]
+        p, dim = out.shape[0], out.shape[-1]
         forces = forces.to(prep["x0"].dtype)
         lead = forces.shape[:-1]  # [*B, C]
-        x = prep["x0"].unsqueeze(-2).expand(*lead, -1).unsqueeze(0).expand(p, *lead, -1)
-        proj_f = forces.unsqueeze(-1) * prep["wf"]  # [*B, C, H, K]
-        c = prep["c"].unsqueeze(-3)  # [*B, 1, J, D]
-        b = prep["b"].unsqueeze(-2)  # [*B, 1, J]
-        total = torch.zeros(p, *lead, dtype=x.dtype)
-        s2 = self.cost.energy_scale**2
+        n = math.prod(lead)
+        # phases of every step without the state term: [H, N, K]
+        phase = prep["proj_v"].unsqueeze(-3) + forces.unsqueeze(-1) * prep["wf"]  # [*B, C, H, K]
+        phase = phase.reshape(n, self.horizon, -1).transpose(0, 1).contiguous()
+        wx = prep["wx"]  # [D, K]
+        x = prep["x0"].unsqueeze(-2).expand(*lead, dim).reshape(1, n, dim).expand(p, n, dim)
+        lo, hi, mean = prep["lo"], prep["hi"], prep["out_mean"]
+        xs = []
         for h in range(self.horizon):
-            proj = x @ prep["wx"] + prep["proj_v"][..., h, :].unsqueeze(-2) + proj_f[..., h, :]
-            feat = torch.cat([torch.cos(proj), torch.sin(proj)], -1).reshape(p, -1, out.shape[1])
-            x = x + prep["out_mean"] + torch.bmm(feat, out).reshape(x.shape)
+            proj = torch.matmul(x, wx).add_(phase[h])  # [P, N, K]
+            feat = torch.cat([proj.cos(), proj.sin()], -1)  # [P, N, M]
             # imagined states stay inside the range seen in the data: a delta model chained over
             # the horizon otherwise drifts where it has no data and its costs are meaningless
-            x = torch.maximum(torch.minimum(x, prep["hi"]), prep["lo"])
-            e = (x.unsqueeze(-2) * c).sum(-1) - b  # [P, *B, C, J]
-            total = total + (e * e).sum(-1)
-        total = (total + self.horizon * prep["ale_cost"].unsqueeze(-1)) / s2
+            x = torch.baddbmm(x + mean, feat, out).clamp_(lo, hi)
+            xs.append(x)
+        states = torch.stack(xs).reshape(self.horizon, p, *lead, dim)  # [H, P, *B, C, D]
+        e = torch.matmul(states, prep["c"].transpose(-1, -2)) - prep["b"].unsqueeze(-2)
+        # e: [H, P, *B, C, J]
+        total = e.square().sum((0, -1))
+        total = (total + self.horizon * prep["ale_cost"].unsqueeze(-1)) / self.cost.energy_scale**2
         if self.risk and p > 1:
             return total.mean(0) + self.risk * total.std(0)
         return total.mean(0)
