@@ -350,11 +350,20 @@ def _independent_row(res: dict) -> list[str]:
         return []
     alone = " ".join(f"{x:g}" for x in res["independent_alone_steps_per_s"])
     together = " ".join(f"{x:g}" for x in res["independent_together_steps_per_s"])
-    return [
+    rows = [
         f"| `independent_speedup` (the machine's ceiling: two unsynchronised env processes / "
         f"one alone) | {res['independent_speedup']} | together {together} / alone {alone} "
         "steps/s |"
     ]
+    if "lockstep_ceiling" in res:
+        p50, p90 = res["worker_step_ms_p50_p90"]
+        rows += [
+            f"| `lockstep_efficiency` (mean worker `_step` / mean of the slower one's, step by "
+            f"step) | {res['lockstep_efficiency']} | worker `_step` p50 {p50} ms, p90 {p90} ms |",
+            f"| `lockstep_ceiling` (independent x efficiency: a lock-stepped pair with no "
+            f"overhead) | {res['lockstep_ceiling']} | |",
+        ]
+    return rows
 
 
 def render_mass_estimate(data: Path) -> str:

@@ -13,6 +13,10 @@ steps per wall second), ``env_overhead`` = env time / controlled-scene time for 
 cores; target >= 1.6 on this 2-core machine), a `torchrl_energy.parallel.SleepingParallelEnv`.
 ``independent_speedup`` is the machine's own ceiling for it: two independent processes, each
 stepping its own env with no synchronisation, over one such process alone (paired, interleaved).
+The ParallelEnv's workers time every env ``_step``: ``lockstep_efficiency`` = mean worker step /
+mean of the slower worker's step, step by step (a lock-stepped pair waits for the slower one:
+what this host's step-time jitter alone costs), and ``lockstep_ceiling`` = independent_speedup x
+lockstep_efficiency, the most a lock-stepped ParallelEnv with no overhead at all could give here.
 
     python benchmarks/sim_speed.py [--quick]
 
@@ -25,8 +29,10 @@ import argparse
 import functools
 import json
 import os
+import shutil
 import statistics
 import sys
+import tempfile
 import time
 
 os.environ.setdefault("MUJOCO_GL", "disable")
@@ -85,8 +91,10 @@ def main(argv: list[str] | None = None) -> dict:
 
     # ParallelEnv of 2 vs one env, same policy, same number of steps per env
     par_steps = n_steps if not args.quick else 80
+    trace_dir = tempfile.mkdtemp(prefix="sim_speed_trace_")
+    factory = functools.partial(_timed_env, mass=0.9, motion=motion, duration=duration)
     penv = SleepingParallelEnv(
-        2, functools.partial(make_env, mass=0.9, motion=motion, duration=duration)
+        2, factory, create_env_kwargs=[{"log": f"{trace_dir}/{i}.json"} for i in range(2)]
     )
     try:
         penv.set_seed(0)
@@ -101,6 +109,13 @@ def main(argv: list[str] | None = None) -> dict:
             par_tp.append(2 * par_steps / (time.perf_counter() - t0))
     finally:
         penv.close()
+    traces = [json.loads(open(f"{trace_dir}/{i}.json").read()) for i in range(2)]
+    shutil.rmtree(trace_dir, ignore_errors=True)
+    n = min(len(t) for t in traces)
+    both = list(zip(traces[0][:n], traces[1][:n], strict=True))
+    efficiency = statistics.mean((a + b) / 2 for a, b in both) / statistics.mean(
+        max(a, b) for a, b in both
+    )
 
     # the ceiling: one env process alone, then two at once (no synchronisation between them)
     alone, together = [], []
@@ -112,6 +127,7 @@ def main(argv: list[str] | None = None) -> dict:
     finally:
         independent.close()
 
+    independent = statistics.median(t / a for t, a in zip(together, alone, strict=True))
     rtf, bare_rtf = statistics.median(controlled), statistics.median(bare)
     env_rate = statistics.median(env_rtf)
     summary = {
@@ -121,9 +137,13 @@ def main(argv: list[str] | None = None) -> dict:
         "parallel_speedup": round(
             statistics.median(p / s for p, s in zip(par_tp, single_tp, strict=True)), 3
         ),
-        "independent_speedup": round(
-            statistics.median(t / a for t, a in zip(together, alone, strict=True)), 3
-        ),
+        "independent_speedup": round(independent, 3),
+        "lockstep_efficiency": round(efficiency, 3),
+        "lockstep_ceiling": round(independent * efficiency, 3),
+        "worker_step_ms_p50_p90": [
+            round(1e3 * statistics.median(w for pair in both for w in pair), 2),
+            round(1e3 * statistics.quantiles([w for pair in both for w in pair], n=10)[-1], 2),
+        ],
         "realtime_factor": round(rtf, 2),
         "bare_realtime_factor": round(bare_rtf, 2),
         "controller_share": round(1 - rtf / bare_rtf, 3),
@@ -140,6 +160,28 @@ def main(argv: list[str] | None = None) -> dict:
     }
     print(json.dumps(summary))
     return summary
+
+
+def _timed_env(log: str, **kwargs):
+    """``make_env`` whose ``_step`` times itself; the times (s) go to ``log`` when it closes."""
+    from envs.shadow_hand.env import make_env
+
+    env = make_env(**kwargs)
+    times, step, close = [], env._step, env.close
+
+    def timed_step(tensordict):
+        t0 = time.perf_counter()
+        out = step(tensordict)
+        times.append(time.perf_counter() - t0)
+        return out
+
+    def logged_close(*args, **kw):
+        with open(log, "w") as fh:
+            json.dump(times, fh)
+        return close(*args, **kw)
+
+    env._step, env.close = timed_step, logged_close
+    return env
 
 
 class _IndependentEnvs:
