@@ -10,9 +10,9 @@ are then that trial's), so the 9 runs finish in about a minute on 2 cores.
 
 ``--whole-runs`` adds, per motion, one whole learning run of 10 trials (seed 0, no early stop),
 each process pinned to one core (``--workers`` at once): ``whole_runs`` gives each one's final
-grasp duration and force (means of its last 3 trials, where the forces have settled; they differ
-by motion) and learned trials that lost the object, and ``wall_s_whole_run`` the median wall time
-of a run (target: under a minute on one core).
+grasp duration and force (means of its last 3 trials, where the forces have settled) and its
+learned trials that lost the object, and ``wall_s_whole_run`` the median wall time of a run
+(target: under a minute on one core).
 
     python benchmarks/learning.py [--quick] [--whole-runs] [--seeds 3] [--trials 10] [--workers 2]
 
