@@ -8,13 +8,15 @@ whole run. Run directories go to ``--out``; ``torchrl-energy plot`` overlays the
 stops each run at its first 25 s grasp (the headline is unchanged; the final mass error and force
 are then that trial's), so the 9 runs finish in about a minute on 2 cores.
 
-``--whole-runs`` adds, per motion, one whole learning run of 10 trials (seed 0, no early stop),
-each process pinned to one core (``--workers`` at once): ``whole_runs`` gives each one's final
-grasp duration and force (means of its last 3 trials, where the forces have settled) and its
-learned trials that lost the object, and ``wall_s_whole_run`` the median wall time of a run
-(target: under a minute on one core).
+``--whole-runs`` adds, per motion, ``--whole-seeds`` whole learning runs of 10 trials (no early
+stop), each process pinned to one core (``--workers`` at once): ``whole_runs`` gives per motion
+the median over seeds of the final grasp duration and force (means of a run's last 3 trials,
+where the forces have settled), each seed's final force, and the learned trials that lost the
+object; ``wall_s_whole_run`` is the median wall time of a run (target: under a minute on one
+core).
 
-    python benchmarks/learning.py [--quick] [--whole-runs] [--seeds 3] [--trials 10] [--workers 2]
+    python benchmarks/learning.py [--quick] [--whole-runs] [--seeds 3] [--whole-seeds 3]
+                                  [--trials 10] [--workers 2]
 
 The last line of output is one JSON object.
 """
@@ -76,6 +78,7 @@ def main(argv: list[str] | None = None) -> dict:
         "--whole-runs", action="store_true",
         help="also one whole 10-trial run per motion, each on a core of its own",
     )  # fmt: skip
+    parser.add_argument("--whole-seeds", type=int, default=3, help="whole runs per motion")
     parser.add_argument("--seeds", type=int, default=None)
     parser.add_argument("--trials", type=int, default=None)
     parser.add_argument("--workers", type=int, default=2)
@@ -139,24 +142,29 @@ def _whole_runs(args) -> dict:
     for core in sorted(os.sched_getaffinity(0))[:workers]:
         cores.put(core)
     extra = ["loop.success_trials=0", *args.overrides]
-    jobs = [(t, 0, 10, f"{args.out}/whole", extra) for t in TASKS.values()]
+    seeds = range(args.whole_seeds)
+    jobs = [(t, s, 10, f"{args.out}/whole", extra) for t in TASKS.values() for s in seeds]
     with ProcessPoolExecutor(
         max_workers=workers, mp_context=mp.get_context("spawn"), initializer=_pin,
         initargs=(cores,),
     ) as pool:  # fmt: skip
         runs = list(pool.map(_run, jobs))
-    rows = [
-        {
-            "motion": motion,
-            "trials": r["trials"],
-            "final_duration": round(r["tail_duration"], 2),
-            "final_force": round(r["tail_force"], 2),
-            "lost_learned": r["lost_learned"],
-            "learned_trials": r["learned_trials"],
-            "wall_s": round(r["wall_s"], 1),
-        }
-        for motion, r in zip(TASKS, runs, strict=True)
-    ]
+    rows = []
+    for motion, task in TASKS.items():
+        rs = [r for r in runs if r["task"] == task]
+        rows.append(
+            {
+                "motion": motion,
+                "seeds": len(rs),
+                "trials": rs[0]["trials"],
+                "final_duration": round(statistics.median(r["tail_duration"] for r in rs), 2),
+                "final_force": round(statistics.median(r["tail_force"] for r in rs), 2),
+                "final_force_per_seed": [round(r["tail_force"], 2) for r in rs],
+                "lost_learned": sum(r["lost_learned"] for r in rs),
+                "learned_trials": sum(r["learned_trials"] for r in rs),
+                "wall_s": round(statistics.median(r["wall_s"] for r in rs), 1),
+            }
+        )
     for row in rows:
         print(json.dumps(row))
     return {

@@ -441,15 +441,17 @@ def render_learning(data: Path) -> str:
     lines += ["", f"Wall time of one run to its first 25 s grasp (median): {res['wall_s_per_run']} "
               f"s; all {len(res['runs'])} runs: {res['wall_s']} s on 2 processes."]  # fmt: skip
     if "whole_runs" in res:
-        lines += ["", "Whole learning runs (10 trials, seed 0, no early stop), each process on a "
-                  f"core of its own, {res['whole_run_workers']} at once; final = mean of the last "
-                  "3 trials:", "",
-                  "| motion | final grasp duration (s) | final force (N) | learned trials lost "
-                  "| wall (s) |", "|---|---|---|---|---|"]  # fmt: skip
+        lines += ["", "Whole learning runs (10 trials, no early stop), each process on a core of "
+                  f"its own, {res['whole_run_workers']} at once; final = mean of a run's last 3 "
+                  "trials, median over seeds:", "",
+                  "| motion | seeds | final grasp duration (s) | final force (N), median (each "
+                  "seed) | learned trials lost | wall per run (s) |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
         for r in res["whole_runs"]:
             lost = f"{r['lost_learned']} of {r['learned_trials']}"
-            lines.append(f"| {r['motion']} | {r['final_duration']} | {r['final_force']} | "
-                         f"{lost} | {r['wall_s']} |")  # fmt: skip
+            each = " / ".join(f"{f:g}" for f in r.get("final_force_per_seed", []))
+            lines.append(f"| {r['motion']} | {r.get('seeds', 1)} | {r['final_duration']} | "
+                         f"{r['final_force']} ({each}) | {lost} | {r['wall_s']} |")  # fmt: skip
         lines += ["", f"Wall time of a whole 10-trial run (median): {res['wall_s_whole_run']} s "
                   "(target: under a minute on one core)."]  # fmt: skip
     return "\n".join(lines)
