@@ -91,6 +91,38 @@ def test_both_methods_find_the_optimal_constant_force(model, monkeypatch, method
     assert not out["planner", "fallback"].item()
 
 
+@pytest.mark.parametrize("batch", [(), (3,)])
+def test_particle_rollouts_equal_the_models_own_prediction_chained(model, batch):
+    """The planner's fused particle rollouts (standardisation folded into constants, all
+    candidates in one matrix product per step) against the model's predict_with_weights chained
+    step by step, clamped to the data's range, in float64."""
+    planner = PMPC(model, COST, MOTION, particles=5, dtype=torch.float64)
+    g = torch.Generator().manual_seed(1)
+    td = state_td(batch)
+    x0 = td["energy", "state"].double() + 1e-3 * torch.randn(*batch, 10, generator=g).double()
+    m_ref = td["energy", "mass_reference"]
+    velocity = planner._horizon_inputs(torch.full(batch, 0.3, dtype=torch.float64))
+    forces = 15 * torch.rand(*batch, 7, planner.horizon, generator=g, dtype=torch.float64)
+    weights = model.sample_weights(5, generator=g)
+    got = planner._particle_cost(planner._prepare(x0, m_ref, velocity, weights), forces)
+    # reference, one step at a time: [P, *B, C, D]
+    c, b = planner._terms(m_ref.double())  # [*B, J, D], [*B, J]
+    x = x0.unsqueeze(-2).expand(*forces.shape[:-1], 10).expand(5, *forces.shape[:-1], 10)
+    total = torch.zeros(5, *forces.shape[:-1], dtype=torch.float64)
+    for h in range(planner.horizon):
+        vel = velocity[..., h, :].unsqueeze(-2).expand(*forces.shape[:-1], 6)
+        u = torch.cat([vel, forces[..., h : h + 1]], -1).expand(5, *forces.shape[:-1], 7)
+        x = model.predict_with_weights(x, u, weights)
+        x = torch.maximum(torch.minimum(x, model.state_max), model.state_min)
+        e = (x.unsqueeze(-2) * c.unsqueeze(-3)).sum(-1) - b.unsqueeze(-2)  # [P, *B, C, J]
+        total = total + (e * e).sum(-1)
+    ale = torch.exp(2 * model.log_noise) * model.out_std**2
+    total = total + planner.horizon * ((c**2) * ale).sum((-1, -2)).unsqueeze(-1)
+    want = total.mean(0) / COST.energy_scale**2
+    assert got.shape == (*batch, 7)
+    torch.testing.assert_close(got, want, rtol=1e-9, atol=1e-9)
+
+
 def test_forces_stay_inside_the_bounds(model):
     for method in ("cem", "gradient"):
         planner = PMPC(model, COST, MOTION, method=method, force_bounds=(6.5, 9.0), init_std=50.0)
