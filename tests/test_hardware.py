@@ -438,7 +438,7 @@ def test_learning_loop_through_the_hardware_env_matches_the_sim(tmp_path):
     data = {}
     for name in ("hw", "sim"):
         stored = torch.load(tmp_path / name / "checkpoint.pt", weights_only=False)["data"]
-        data[name] = stored[: int(round(hw[0]["duration"] / 0.1))]
+        data[name] = stored[: int(round(hw[0]["duration"] / cfg_hw.task.control_period))]
     assert (data["hw"]["energy", "state"] - data["sim"]["energy", "state"]).abs().max() < 1e-5
     preds = []
     for name in ("hw", "sim"):
