@@ -48,6 +48,12 @@ def _final_force(rows: list[dict]) -> float:
     return _tail_mean(rows, "mean_force")
 
 
+def _learned_lost(rows: list[dict], target: float) -> tuple[int, int]:
+    """(learned trials, those that ended before ``target`` s: the object was lost)."""
+    learned = [r for r in rows if r.get("policy") == "learned"]
+    return len(learned), sum(r["grasp_duration"] < target - 1e-6 for r in learned)
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")

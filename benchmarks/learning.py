@@ -34,6 +34,9 @@ from concurrent.futures import ProcessPoolExecutor
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from comparison import _final, _final_force, _learned_lost  # noqa: E402
 
 TASKS = {"z_lift": "zlift_900g", "xz_circle": "xzcircle_900g", "y_rotate": "yrotate_900g"}
 if os.environ.get("LEARN_TASKS"):
@@ -58,13 +61,8 @@ def _run(args: tuple) -> dict:
     metrics = train(cfg, echo=lambda *a: None)
     s = summarize(metrics, cfg.task.duration)
     s.update(task=task, seed=seed, wall_s=time.perf_counter() - t0, run_dir=f"{out}/{cfg.run_name}")
-    tail = metrics[-3:]
-    s["tail_duration"] = sum(r["grasp_duration"] for r in tail) / len(tail)
-    s["tail_force"] = sum(r["mean_force"] for r in tail) / len(tail)
-    s["learned_trials"] = sum(r["policy"] == "learned" for r in metrics)
-    s["lost_learned"] = sum(
-        r["policy"] == "learned" and r["grasp_duration"] < cfg.task.duration - 1e-6 for r in metrics
-    )
+    s["tail_duration"], s["tail_force"] = _final(metrics), _final_force(metrics)
+    s["learned_trials"], s["lost_learned"] = _learned_lost(metrics, cfg.task.duration)
     return s
 
 

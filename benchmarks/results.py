@@ -227,11 +227,11 @@ def render_comparison(data: Path) -> str:
              + (f"; equal to Object-Observed on {', '.join(ties)}." if ties else ".")]  # fmt: skip
     lost = []
     for method, by_task in runs.items():
-        learned = [r for rows in by_task.values() for run in rows for r in run
-                   if r.get("policy") == "learned"]  # fmt: skip
+        counts = [comparison._learned_lost(run, study.TARGET) for rows in by_task.values()
+                  for run in rows]  # fmt: skip
+        learned, n = sum(c[0] for c in counts), sum(c[1] for c in counts)
         if method in LEARNING_METHODS and learned:
-            n = sum(r["grasp_duration"] < study.TARGET - 1e-6 for r in learned)
-            lost.append(f"{method} {n} of {len(learned)}")
+            lost.append(f"{method} {n} of {learned}")
     if lost:
         lines.append(
             f"- Learned trials that lost the object, all motions and seeds: {'; '.join(lost)}."
