@@ -226,3 +226,62 @@ def test_centroid_fit_is_bitwise_independent_of_where_its_inputs_lie_in_memory()
     best = torch.linalg.lstsq(v, y, driver="gelsd").solution
     residual = (v @ lstsq_few_columns(v, y) - y).norm(dim=(-2, -1))
     assert torch.allclose(residual, (v @ best - y).norm(dim=(-2, -1)), atol=1e-12)
+
+
+def _lift_window(times, fingers=3):
+    centre = torch.stack([0 * times, 0 * times, 0.3 * times], -1)
+    force, pos = rigid_grasp(centre, torch.zeros(len(times), 3, dtype=torch.float64), 0.5)
+    contact = torch.ones(len(times), 3, dtype=torch.bool)
+    return force[:, :fingers], pos[:, :fingers], contact[:, :fingers]
+
+
+def _assert_flagged_and_finite(prev, cur, nxt, cfg):
+    assert cur.fault.item() and not cur.steady.item()
+    for value in (cur.inner_work, cur.retained, cur.orientation, cur.last_force):
+        assert torch.isfinite(value).all()
+    for a, b in ((prev, cur), (cur, nxt)):  # the faulty step, and the one after it
+        pa, pr, m, v = step(b, a, cfg)
+        assert not v.item() and m.item() == 0.0
+        assert torch.isfinite(pa).all() and torch.isfinite(pr).all()
+
+
+@pytest.mark.parametrize("where", [0, 4, 9])
+def test_nan_sample_time_is_flagged_invalid_and_never_reaches_the_state(where):
+    # a NaN time made the centroid fit, hence E~^R and the energy state, NaN with fault=False
+    cfg = EnergyConfig()
+    times = torch.arange(0, 0.3, 0.01, dtype=torch.float64).reshape(3, 10)
+    windows = [_lift_window(t) for t in times]
+    bad = times[1].clone()
+    bad[where] = float("nan")
+    prev, cur, nxt = (
+        summarize_window(*windows[0], times[0], cfg),
+        summarize_window(*windows[1], bad, cfg),
+        summarize_window(*windows[2], times[2], cfg),
+    )
+    _assert_flagged_and_finite(prev, cur, nxt, cfg)
+    # the same windows with a good time are valid: the flag is the time's, nothing else
+    good = summarize_window(*windows[1], times[1], cfg)
+    assert not good.fault.item() and step(good, prev, cfg)[3].item()
+
+
+def test_single_fingertip_is_flagged_invalid_with_a_finite_state():
+    # one fingertip has no grasp frame: Theta was the mean of no fingertips (NaN), fault=False
+    cfg = EnergyConfig(min_contacts=1)  # even where one contact would be enough for validity
+    times = torch.arange(0, 0.3, 0.01, dtype=torch.float64).reshape(3, 10)
+    prev, cur, nxt = (summarize_window(*_lift_window(t, fingers=1), t, cfg) for t in times)
+    _assert_flagged_and_finite(prev, cur, nxt, cfg)
+    assert torch.equal(cur.orientation, torch.zeros(3, dtype=torch.float64))
+    # with Theta given (the Energy-Observed path: one summed "fingertip") nothing is flagged
+    given = summarize_window(
+        *_lift_window(times[1], fingers=1), times[1], cfg, orientation=torch.zeros(3).double()
+    )
+    assert not given.fault.item() and given.steady.item()
+
+
+def test_non_finite_given_orientation_is_flagged_and_zeroed():
+    cfg = EnergyConfig()
+    t = torch.arange(0, 0.1, 0.01, dtype=torch.float64)
+    theta = torch.tensor([0.1, float("nan"), 0.0], dtype=torch.float64)
+    s = summarize_window(*_lift_window(t), t, cfg, orientation=theta)
+    assert s.fault.item() and not s.steady.item()
+    assert torch.equal(s.orientation, torch.zeros(3, dtype=torch.float64))

@@ -22,7 +22,10 @@ The object is a virtual energy container. Per control step (one window of ``W`` 
 * the energy state x = [P^A, P~^R, Theta] in R^10.
 
 Non-finite samples (a sensor fault) are replaced by zero and counted as no contact; the step is
-flagged (``fault``) and invalid, and nothing downstream sees a NaN.
+flagged (``fault``) and invalid, and nothing downstream sees a NaN. The same holds for a window the
+abstraction cannot evaluate as given: a non-finite sample time (its window's times are replaced by
+the sample index, so the centroid fit stays finite), a non-finite observed orientation, or fewer
+than two fingertips where Theta comes from the fingertips (the frame is undefined: Theta = 0).
 
 Shapes: ``force``/``position`` ``[*B, W, F, 3]``, ``contact`` ``[*B, W, F]``, ``time`` ``[*B, W]``.
 """
@@ -45,6 +48,7 @@ __all__ = [
     "quaternion_to_rotation_vector",
     "rotation_matrix_to_vector",
     "sanitize",
+    "sanitize_time",
     "summarize_window",
 ]
 
@@ -100,6 +104,19 @@ def sanitize(
     force = torch.where(keep, force, torch.zeros_like(force))
     position = torch.where(keep, position, torch.zeros_like(position))
     return force, position, contact.bool() & finite, fault
+
+
+def sanitize_time(time: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Replace the times of a window with any non-finite sample time by the sample index.
+
+    ``time`` ``[*B, W]`` (s). Returns (time ``[*B, W]``, fault ``[*B]``). A NaN time would make the
+    centroid fit, hence E~^R and the energy state, NaN; the index (0, 1, ..., W - 1, in units of
+    "one sample") is strictly increasing, so the fit stays finite. The step is flagged and
+    invalid, so the value it gives never enters a mass estimate or a mass reference.
+    """
+    fault = ~torch.isfinite(time).all(-1)
+    index = torch.arange(time.shape[-1], dtype=time.dtype, device=time.device).expand_as(time)
+    return torch.where(fault.unsqueeze(-1), index, time), fault
 
 
 def applied_work(
@@ -230,7 +247,7 @@ class WindowSummary:
     last_contact: torch.Tensor  # [F]
     retained: torch.Tensor  # [4] E~^R at the last sample
     steady: torch.Tensor  # [] the same >= min_contacts fingers touch throughout the window
-    fault: torch.Tensor  # [] a non-finite sample was masked
+    fault: torch.Tensor  # [] a non-finite sample was masked, or no frame (F < 2)
     orientation: torch.Tensor  # [3] Theta
 
 
@@ -242,15 +259,30 @@ def summarize_window(
     cfg: EnergyConfig,
     orientation: torch.Tensor | None = None,
 ) -> WindowSummary:
-    """Per-window quantities; ``orientation`` overrides Theta (e.g. from an observed object)."""
+    """Per-window quantities; ``orientation`` ``[*B, 3]`` overrides Theta (e.g. from an observed
+    object). ``fault`` is set, and the step made invalid (not ``steady``), where a force, position,
+    time or given orientation is non-finite, or where Theta would come from fewer than two
+    fingertips (``F < 2``: no frame; Theta = 0 there)."""
     force, position, contact, fault = sanitize(force, position, contact)
+    time, time_fault = sanitize_time(time)
+    fault = fault | time_fault
+    if orientation is None:
+        if position.shape[-2] < 2:
+            # the frame needs the opposing fingertip and another one: without it Theta would be
+            # NaN (the mean of no fingertips); flag the window rather than emit a made-up frame
+            orientation = torch.zeros_like(position[..., -1, 0, :])
+            fault = fault | torch.ones_like(fault)
+        else:
+            orientation = frame_orientation(position[..., -1, :, :], cfg.opposing)
+    else:
+        finite = torch.isfinite(orientation).all(-1)
+        orientation = torch.where(finite.unsqueeze(-1), orientation, torch.zeros_like(orientation))
+        fault = fault | ~finite
     c = centroid(position, contact)
     c_end, c_dot = fit_centroid(time, c, cfg.velocity_order, cfg.velocity_samples)
     retained = torch.cat([cfg.gravity * c_end[..., 2:3], 0.5 * c_dot * c_dot], -1)
     same = (contact == contact[..., :1, :]).all(-1).all(-1)
     steady = same & (contact[..., 0, :].sum(-1) >= cfg.min_contacts) & ~fault
-    if orientation is None:
-        orientation = frame_orientation(position[..., -1, :, :], cfg.opposing)
     return WindowSummary(
         inner_work=applied_work(force, position, contact),
         first_force=force[..., 0, :, :],
