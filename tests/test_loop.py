@@ -41,7 +41,8 @@ def rows(path: Path) -> list[dict]:
     "override, field",
     [
         ("planner.horizon=abc", "planner.horizon"),
-        ("task.mass=-1", "task.mass"),
+        ("task.object.mass=-1", "task.object.mass"),
+        ("task.motion.period=0", "task.motion.period"),
         ("method.name=magic", "method.name"),
         ("planner.knots=50", "planner.knots"),
         ("loop.random_trials=11", "loop.random_trials"),
@@ -64,7 +65,9 @@ def test_every_task_recipe_composes():
     for mass in (100, 500, 900):
         for motion in ("zlift", "xzcircle", "yrotate"):
             cfg = load_config([f"task={motion}_{mass}g"])
-            assert cfg.task.mass == pytest.approx(mass / 1000)
+            assert cfg.task.object.mass == pytest.approx(mass / 1000)
+            assert cfg.task.motion.kind.replace("_", "") == motion
+            assert cfg.task.object.shape == "box" and cfg.task.object.friction == 1.0
 
 
 def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):

@@ -22,28 +22,25 @@ from pathlib import Path
 __all__ = ["main"]
 
 SERVER_MODULE = "envs.hardware.server"
+TRAIN_HELP = """usage: torchrl-energy train [group=choice ...] [field=value ...]
+       torchrl-energy train resume=RUN_DIR [loop.trials=N] [log.FIELD=VALUE ...]
+
+Learn grasp-force control from scratch (random trials first, then the learned model and pMPC,
+refit after every trial). Writes <out_dir>/<run_name>/: metrics.jsonl, learning.png,
+recording.rrd, config.yaml, checkpoint.pt. A resumed run keeps its saved configuration; a
+larger loop.trials extends it. Fields: env.*, task.*, method.*, model.*, planner.*, loop.*,
+log.*, seed, out_dir, run_name (see recipes/train.yaml). Recipe groups and their choices:"""
 
 
 def _train(overrides: list[str]) -> int:
-    from torchrl_energy.config import ConfigError, load_config
+    from torchrl_energy.config import ConfigError, load_config, load_saved_config
     from torchrl_energy.loop import CheckpointError, EnvFault, summarize, train
 
     resume = [o for o in overrides if o.startswith("resume=")]
     try:
         if resume:
             run_dir = Path(resume[-1].split("=", 1)[1])
-            saved = run_dir / "config.yaml"
-            if not saved.exists():
-                raise ConfigError(f"resume={run_dir}: no config.yaml there, not a run directory")
-            from omegaconf import OmegaConf
-
-            from torchrl_energy.config import TrainConfig, validate
-
-            cfg = OmegaConf.to_object(
-                OmegaConf.merge(OmegaConf.structured(TrainConfig), OmegaConf.load(saved))
-            )
-            cfg.resume = str(run_dir)
-            validate(cfg)
+            cfg = load_saved_config(run_dir, overrides, echo=lambda m: print(m, file=sys.stderr))
         else:
             cfg = load_config(overrides)
         metrics = train(cfg)
@@ -60,26 +57,34 @@ def _train(overrides: list[str]) -> int:
 
 
 def _eval(argv: list[str]) -> int:
-    from torchrl_energy.loop import LearningRun
+    from torchrl_energy.loop import CheckpointError, LearningRun, grasp_duration, truth_metrics
 
     p = argparse.ArgumentParser(prog="torchrl-energy eval")
     p.add_argument("run_dir")
     p.add_argument("--trials", type=int, default=3)
-    args = p.parse_args(argv)
-    from omegaconf import OmegaConf
+    p.add_argument("overrides", nargs="*", metavar="FIELD=VALUE",
+                   help="task.* / env.* fields to evaluate on (task.object.mass=0.5)")  # fmt: skip
+    args = p.parse_intermixed_args(argv)
+    from torchrl_energy.config import ConfigError, load_eval_config
 
-    from torchrl_energy.config import TrainConfig
-
-    saved = Path(args.run_dir) / "config.yaml"
-    if not saved.exists():
-        print(f"error: {saved} not found: not a run directory", file=sys.stderr)
+    try:
+        saved = load_eval_config(args.run_dir)
+        cfg = load_eval_config(args.run_dir, args.overrides)
+    except ConfigError as e:
+        print(f"error: {e}", file=sys.stderr)
         return 2
-    cfg = OmegaConf.to_object(
-        OmegaConf.merge(OmegaConf.structured(TrainConfig), OmegaConf.load(saved))
-    )
-    cfg.resume = args.run_dir
+    saved.resume = cfg.resume = args.run_dir
+    # the env (object, motion) is the overridden condition's; the checkpoint is checked against
+    # the configuration that wrote it
     run = LearningRun(cfg)
-    if not run.restore():
+    run.cfg = saved
+    try:
+        restored = run.restore()
+    except CheckpointError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    run.cfg = cfg
+    if not restored:
         print(f"error: no checkpoint in {args.run_dir}", file=sys.stderr)
         return 2
     policy = run._policy(cfg.loop.trials)  # the learned controller
@@ -88,12 +93,13 @@ def _eval(argv: list[str]) -> int:
         run.env.set_seed(10_000 + k)
         traj = run.env.rollout(steps, policy, break_when_any_done=True)
         nxt = traj["next"]
+        ref = float(nxt["energy", "mass_reference"][-1])
         print(json.dumps({
             "eval_trial": k,
-            "grasp_duration": round(float(nxt["privileged", "grasp_duration"][-1]), 3),
+            "grasp_duration": round(grasp_duration(traj, cfg.task.control_period), 3),
             "mean_force": round(float(traj["action"][:, 6].mean()), 3),
-            "max_slip_mm": round(float(nxt["privileged", "slip"].max()), 3),
-            "mass_estimate_final": round(float(nxt["energy", "mass_reference"][-1]), 4),
+            "mass_estimate_final": round(ref, 4),
+            **truth_metrics(nxt, ref),  # only what the env could measure
         }))  # fmt: skip
     return 0
 
@@ -106,9 +112,14 @@ def _plot(argv: list[str]) -> int:
     p.add_argument("--out", default=None, help="PNG path (default: <first run>/overlay.png)")
     p.add_argument("--target", type=float, default=25.0)
     args = p.parse_args(argv)
-    runs = [load_metrics(d) for d in args.run_dirs]
+    try:
+        runs = [load_metrics(d) for d in args.run_dirs]
+    except FileNotFoundError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     out = args.out or os.path.join(args.run_dirs[0], "overlay.png")
-    plot_learning(runs, out, args.target, title=f"{len(runs)} run(s)")
+    labels = [Path(d).name for d in args.run_dirs]
+    plot_learning(runs, out, args.target, title=f"{len(runs)} run(s)", labels=labels)
     print(f"wrote {out}")
     return 0
 
@@ -121,6 +132,9 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     cmd, rest = argv[0], argv[1:]
     if cmd == "train":
+        if "-h" in rest or "--help" in rest:
+            print(TRAIN_HELP)
+            rest = ["--help-recipes"]
         if "--help-recipes" in rest:
             from torchrl_energy.config import recipes_dir
 

@@ -10,6 +10,7 @@ names the field.
 from __future__ import annotations
 
 import dataclasses
+import math
 import os
 from pathlib import Path
 
@@ -22,10 +23,16 @@ __all__ = [
     "LoopConfig",
     "MethodConfig",
     "ModelConfig",
+    "MotionConfig",
+    "MotionSegmentConfig",
+    "ObjectConfig",
     "PlannerConfig",
     "TaskConfig",
     "TrainConfig",
+    "default_run_name",
     "load_config",
+    "load_eval_config",
+    "load_saved_config",
     "recipes_dir",
 ]
 
@@ -54,10 +61,70 @@ class EnvConfig:
 
 
 @dataclasses.dataclass
+class MotionSegmentConfig:
+    """One segment of a ``mixed`` motion (``torchrl_energy.motion.MotionSegment``)."""
+
+    kind: str = "z_lift"  # z_lift | xz_circle | y_rotate
+    period: float | None = None  # s; null: the kind's default
+    amplitude: float | None = None  # m (z_lift, xz_circle) or rad (y_rotate); null: default
+    cycles: int = 4  # whole periods; the segment lasts cycles x period + ramp s
+
+
+@dataclasses.dataclass
+class MotionConfig:
+    """The nominal motion of the grasp centroid (``torchrl_energy.motion.NominalMotion``)."""
+
+    kind: str = "z_lift"  # z_lift | xz_circle | y_rotate | mixed
+    period: float | None = None  # s; null: the kind's default (0.8, 0.7, 1.2 s); mixed: null
+    amplitude: float | None = None  # m (z_lift, xz_circle) or rad (y_rotate); null: 4 cm / 25 deg
+    ramp: float = 0.8  # s over which the phase rate rises from rest (mixed: and falls, per segment)
+    # mixed only: the segments in order; empty: z_lift, xz_circle, y_rotate in turn, ~segment s
+    # each, at DEFAULT_PERIOD / v with v uniform in speed_range, drawn with seed
+    schedule: list[MotionSegmentConfig] = dataclasses.field(default_factory=list)
+    segment: float = 4.0  # s
+    speed_range: list[float] = dataclasses.field(default_factory=lambda: [1.0, 1.5])
+    seed: int = 0
+
+    def build(self):
+        """The ``NominalMotion`` these fields describe."""
+        from torchrl_energy.motion import NominalMotion
+
+        if self.kind != "mixed":
+            return NominalMotion(self.kind, amplitude=self.amplitude, period=self.period,
+                                 ramp=self.ramp)  # fmt: skip
+        schedule = [dataclasses.asdict(s) if dataclasses.is_dataclass(s) else dict(s)
+                    for s in self.schedule] or None  # fmt: skip
+        return NominalMotion(
+            "mixed", amplitude=self.amplitude, period=self.period, ramp=self.ramp,
+            schedule=schedule, seed=self.seed, segment=self.segment,
+            speed_range=tuple(self.speed_range),
+        )  # fmt: skip
+
+
+@dataclasses.dataclass
+class ObjectConfig:
+    """The simulated object (``envs.shadow_hand.scene.SceneConfig``; a real hand's object is what
+    it is: ``mass`` is then the weighed object's, for evaluation only, and the rest is ignored).
+    The object frame is the world frame at reset with its origin at the grasp centre (between the
+    thumb and finger pads); x is the squeeze axis, y the finger row, z up."""
+
+    shape: str = "box"  # box | prism | hammer
+    # m, per shape; null: the shape's default. box [x, y, z] full extents (4 x 7 x 2.5 cm);
+    # prism [bottom width x, length y, height z, top width x] (4.8 / 3.2 x 7 x 3 cm, gripped on
+    # its sloped faces); hammer [handle x, handle y, handle length z, head length y, head side]
+    size: list[float] | None = None
+    mass: float = 0.9  # kg (the method never sees it)
+    friction: float = 1.0  # sliding friction, set on the object and the fingertip geoms
+    # m, the centre of mass in the object frame; null: the shape's own (box and prism: their
+    # centroid, hammer: 7.8 cm below the grasp, in its head)
+    com_offset: list[float] | None = None
+
+
+@dataclasses.dataclass
 class TaskConfig:
     name: str = "zlift_900g"
-    mass: float = 0.9  # kg (the sim object; the method never sees it)
-    motion: str = "z_lift"
+    motion: MotionConfig = dataclasses.field(default_factory=MotionConfig)
+    object: ObjectConfig = dataclasses.field(default_factory=ObjectConfig)
     duration: float = 25.0  # s, the target grasp duration
     control_period: float = 0.1  # s
 
@@ -162,6 +229,10 @@ def load_config(overrides: list[str] | None = None, config_name: str = "train") 
     from hydra.errors import HydraException
 
     overrides = list(overrides or [])
+    for o in overrides:
+        key = _override_key(o)
+        if key in _MOVED:
+            raise ConfigError(f"config field '{key}': {_MOVED[key]}")
     GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(config_dir=str(recipes_dir()), version_base=None):
@@ -171,9 +242,87 @@ def load_config(overrides: list[str] | None = None, config_name: str = "train") 
     try:
         schema = OmegaConf.structured(TrainConfig)
         merged = OmegaConf.merge(schema, raw)
-        if merged.run_name is None:
-            method = merged.method.label or merged.method.name
-            merged.run_name = f"{merged.task.name}_{method}_seed{merged.seed}"
+        cfg: TrainConfig = OmegaConf.to_object(merged)
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or "?"
+        hint = f" ({_MOVED[key]})" if key in _MOVED else ""
+        raise ConfigError(
+            f"config field '{key}': {e.msg if hasattr(e, 'msg') else e}{hint}"
+        ) from None
+    validate(cfg)
+    if cfg.run_name is None:
+        cfg.run_name = default_run_name(cfg, overrides)
+    return cfg
+
+
+# fields of earlier versions, and where they went
+_MOVED = {
+    "task.mass": "moved to task.object.mass (kg), e.g. task.object.mass=0.5",
+    "task.motion": "is a group of fields now: task.motion.kind=z_lift|xz_circle|y_rotate|mixed, "
+    "task.motion.period (s), task.motion.amplitude (m or rad)",
+}
+
+# the run name's suffix for each overridden task field, in this order
+_NAME_FIELDS = (
+    ("motion.kind", lambda v: v.replace("_", "")),
+    ("motion.period", lambda v: f"T{v:g}s"),
+    ("motion.amplitude", lambda v: f"A{v:g}"),
+    ("motion.ramp", lambda v: f"ramp{v:g}s"),
+    ("motion.schedule", lambda v: f"sched{_digest(v)}"),
+    ("motion.segment", lambda v: f"seg{v:g}s"),
+    ("motion.speed_range", lambda v: "v" + "-".join(f"{x:g}" for x in v)),
+    ("motion.seed", lambda v: f"ms{v}"),
+    ("object.shape", lambda v: v),
+    ("object.size", lambda v: "s" + "x".join(f"{x * 1000:g}" for x in v) + "mm"),
+    ("object.mass", lambda v: f"{v * 1000:g}g"),
+    ("object.friction", lambda v: f"mu{v:g}"),
+    ("object.com_offset", lambda v: "com" + "x".join(f"{x * 1000:g}" for x in v) + "mm"),
+)
+
+
+def upgrade_legacy_task(raw):
+    """A saved configuration (``config.yaml`` or a checkpoint's, a dict or DictConfig) of an
+    earlier version, with ``task.mass`` (float) and ``task.motion`` (a kind's name) moved to
+    ``task.object.mass`` and ``task.motion.kind``; any other configuration is returned as is."""
+    container = OmegaConf.to_container(raw) if OmegaConf.is_config(raw) else raw
+    task = container.get("task") if isinstance(container, dict) else None
+    if not isinstance(task, dict) or not ("mass" in task or isinstance(task.get("motion"), str)):
+        return raw
+    task = dict(task)
+    if isinstance(task.get("motion"), str):
+        task["motion"] = {"kind": task["motion"]}
+    if "mass" in task:
+        task["object"] = {**task.get("object", {}), "mass": task.pop("mass")}
+    return {**container, "task": task}
+
+
+EVAL_OVERRIDES = ("task.", "env.")
+
+
+def load_eval_config(run_dir: str | Path, overrides: list[str] | None = None) -> TrainConfig:
+    """A run directory's saved configuration with ``task.*`` / ``env.*`` overrides applied (the
+    condition the learned controller is tried on; its method, model and planner stay the run's),
+    validated. Raises ``ConfigError`` naming a field it will not take."""
+    saved = Path(run_dir) / "config.yaml"
+    if not saved.exists():
+        raise ConfigError(f"{saved} not found: not a run directory")
+    dotlist = []
+    for o in overrides or []:
+        key = _override_key(o)
+        if "=" not in o or not key.startswith(EVAL_OVERRIDES):
+            raise ConfigError(
+                f"config field '{key}': eval takes task.* and env.* overrides only (FIELD=VALUE, "
+                "e.g. task.object.mass=0.5); the method, model and planner are the run's"
+            )
+        if key in _MOVED:
+            raise ConfigError(f"config field '{key}': {_MOVED[key]}")
+        dotlist.append(o.lstrip("+~"))
+    try:
+        merged = OmegaConf.merge(
+            OmegaConf.structured(TrainConfig),
+            upgrade_legacy_task(OmegaConf.load(saved)),
+            OmegaConf.from_dotlist(dotlist),
+        )
         cfg: TrainConfig = OmegaConf.to_object(merged)
     except OmegaConfBaseException as e:
         key = getattr(e, "full_key", None) or "?"
@@ -182,18 +331,197 @@ def load_config(overrides: list[str] | None = None, config_name: str = "train") 
     return cfg
 
 
+def _override_key(override: str) -> str:
+    return override.split("=", 1)[0].lstrip("+~")
+
+
+def _digest(value) -> str:
+    import hashlib
+    import json
+
+    data = [dataclasses.asdict(x) if dataclasses.is_dataclass(x) else x for x in value]
+    return hashlib.sha1(json.dumps(data, sort_keys=True).encode()).hexdigest()[:6]
+
+
+def default_run_name(cfg: TrainConfig, overrides: list[str] | tuple[str, ...] = ()) -> str:
+    """``<task>[_<overridden task fields>]_<method>_seed<seed>``.
+
+    A task field set on the command line (``task.motion.period=0.44``, ``task.object.friction=0.5``,
+    or a whole ``task.motion`` / ``task.object``) adds its actual value, in a fixed order
+    (``zlift_900g_T0.44s_mu0.5_energy_tactile_seed0``), so runs of different conditions never
+    share a directory; without such overrides the name is the recipe's. ``task.duration`` and
+    ``task.control_period`` are trial settings, not the condition, and add nothing.
+    """
+    keys = set()
+    for o in overrides:
+        key = _override_key(o)
+        if key.startswith("task."):
+            keys.add(key[len("task.") :])
+    parts = [cfg.task.name]
+    for field, fmt in _NAME_FIELDS:
+        group, name = field.split(".")
+        if field in keys or group in keys or any(k.startswith(f"{field}[") for k in keys):
+            value = getattr(getattr(cfg.task, group), name)
+            if value is not None and value != []:
+                parts.append(fmt(value))
+    method = cfg.method.label or cfg.method.name
+    return f"{'_'.join(parts)}_{method}_seed{cfg.seed}"
+
+
+# the fields a resumed run may take from the command line: a larger budget extends the run;
+# logging does not change what the run computes
+RESUME_OVERRIDES = ("loop.trials", "log.")
+
+
+def load_saved_config(
+    run_dir: str | Path, overrides: list[str] | None = None, echo=print
+) -> TrainConfig:
+    """The configuration a run directory was started with (its ``config.yaml``, merged into the
+    schema and validated), with the overrides a resume accepts (``loop.trials``, ``log.*``)
+    applied; any other override is reported through ``echo`` and ignored, because the
+    checkpoint belongs to the saved configuration."""
+    run_dir = Path(run_dir)
+    saved = run_dir / "config.yaml"
+    if not saved.exists():
+        raise ConfigError(f"resume={run_dir}: no config.yaml there, not a run directory")
+    accepted, ignored = [], []
+    for o in overrides or []:
+        key = o.split("=", 1)[0].lstrip("+")
+        if key == "resume":
+            continue
+        ok = "=" in o and any(key == f or (f.endswith(".") and key.startswith(f))
+                              for f in RESUME_OVERRIDES)  # fmt: skip
+        (accepted if ok else ignored).append(o.lstrip("+"))
+    if ignored:
+        echo(f"resume: ignored {' '.join(ignored)} (a resumed run keeps its saved configuration; "
+             "only loop.trials and log.* may change)")  # fmt: skip
+    try:
+        merged = OmegaConf.merge(
+            OmegaConf.structured(TrainConfig), upgrade_legacy_task(OmegaConf.load(saved)),
+            OmegaConf.from_dotlist(accepted),
+        )  # fmt: skip
+        cfg: TrainConfig = OmegaConf.to_object(merged)
+    except OmegaConfBaseException as e:
+        key = getattr(e, "full_key", None) or "?"
+        raise ConfigError(f"config field '{key}': {e.msg if hasattr(e, 'msg') else e}") from None
+    cfg.resume = str(run_dir)
+    validate(cfg)
+    return cfg
+
+
+def _pos(x: float) -> bool:
+    return math.isfinite(x) and x > 0
+
+
 def _check(cond: bool, field: str, msg: str) -> None:
     if not cond:
         raise ConfigError(f"config field '{field}': {msg}")
 
 
+# task.object.size: how many numbers each shape takes, and what they are
+OBJECT_SIZES = {
+    "box": "[x, y, z] full extents",
+    "prism": "[bottom width x, length y, height z, top width x]",
+    "hammer": "[handle x, handle y, handle length z, head length y, head side]",
+}
+OBJECT_SIZE_LENGTHS = {"box": 3, "prism": 4, "hammer": 5}
+
+
+def _finite(x) -> bool:
+    return isinstance(x, (int, float)) and math.isfinite(x)
+
+
+def _validate_motion(mo: MotionConfig) -> None:
+    """task.motion.*: kinds, ranges and the fields each kind uses."""
+    from torchrl_energy.motion import KINDS, MOTIONS
+
+    f = "task.motion"
+    _check(mo.kind in KINDS, f"{f}.kind", f"must be one of {KINDS}, got {mo.kind!r}")
+    _check(_finite(mo.ramp) and mo.ramp >= 0, f"{f}.ramp", f"must be >= 0 s, got {mo.ramp}")
+    if mo.kind == "mixed":
+        for name in ("period", "amplitude"):
+            v = getattr(mo, name)
+            _check(v is None, f"{f}.{name}",
+                   f"is not used by kind 'mixed' (each segment has its own), got {v}: set it to "
+                   f"null and use {f}.schedule or {f}.speed_range")  # fmt: skip
+        _check(mo.ramp > 0, f"{f}.ramp",
+               f"must be > 0 s for kind 'mixed' (segments blend through rest over it), "
+               f"got {mo.ramp}")  # fmt: skip
+        rng = mo.speed_range
+        _check(len(rng) == 2 and all(_finite(v) for v in rng) and 0 < rng[0] <= rng[1],
+               f"{f}.speed_range",
+               f"must be [low, high] with 0 < low <= high (nominal-rate multipliers: 1 is the "
+               f"default speed), got {list(rng)}")  # fmt: skip
+        _check(_finite(mo.segment) and mo.segment > 0, f"{f}.segment",
+               f"must be > 0 s, got {mo.segment}")  # fmt: skip
+        for i, seg in enumerate(mo.schedule):
+            g = f"{f}.schedule[{i}]"
+            _check(seg.kind in MOTIONS, f"{g}.kind", f"must be one of {MOTIONS}, got {seg.kind!r}")
+            _check(seg.period is None or (_finite(seg.period) and seg.period > 0), f"{g}.period",
+                   f"must be > 0 s (null: the kind's default), got {seg.period}")  # fmt: skip
+            _check_amplitude(seg.kind, seg.amplitude, f"{g}.amplitude")
+            _check(seg.cycles >= 1, f"{g}.cycles", f"must be >= 1 whole period, got {seg.cycles}")
+    else:
+        _check(mo.period is None or (_finite(mo.period) and mo.period > 0), f"{f}.period",
+               f"must be > 0 s (null: the kind's default), got {mo.period}")  # fmt: skip
+        _check_amplitude(mo.kind, mo.amplitude, f"{f}.amplitude")
+        _check(not mo.schedule, f"{f}.schedule",
+               f"is for kind 'mixed' only, got kind {mo.kind!r}: drop it or set "
+               f"{f}.kind=mixed")  # fmt: skip
+    try:
+        mo.build()
+    except ValueError as e:  # what only the motion itself can check (cycles vs ramp)
+        raise ConfigError(f"config field 'task.motion': task.{e}") from None
+
+
+def _check_amplitude(kind: str, value: float | None, field: str) -> None:
+    if value is None:
+        return
+    if kind == "y_rotate":
+        _check(_finite(value) and 0 <= value <= math.pi / 2, field,
+               f"must be in [0, pi/2] rad for y_rotate (radians, not degrees: 25 deg = 0.436), "
+               f"got {value}")  # fmt: skip
+    else:
+        _check(_finite(value) and 0 <= value <= 0.2, field,
+               f"must be in [0, 0.2] m for {kind} (metres: 4 cm = 0.04), got {value}")  # fmt: skip
+
+
+def _validate_object(ob: ObjectConfig) -> None:
+    """task.object.*: shape, size per shape, mass, friction, centre of mass."""
+    f = "task.object"
+    _check(ob.shape in OBJECT_SIZES, f"{f}.shape",
+           f"must be one of {tuple(OBJECT_SIZES)}, got {ob.shape!r}")  # fmt: skip
+    _check(_finite(ob.mass) and 0 < ob.mass <= 5, f"{f}.mass",
+           f"must be in (0, 5] kg, got {ob.mass}")  # fmt: skip
+    _check(_finite(ob.friction) and 0 < ob.friction <= 5, f"{f}.friction",
+           f"must be a sliding friction coefficient in (0, 5], got {ob.friction}")  # fmt: skip
+    if ob.size is not None:
+        n = OBJECT_SIZE_LENGTHS[ob.shape]
+        _check(len(ob.size) == n and all(_finite(v) and 0 < v <= 0.3 for v in ob.size),
+               f"{f}.size",
+               f"a {ob.shape} takes {n} extents in m, each in (0, 0.3]: "
+               f"{OBJECT_SIZES[ob.shape]} (null: the shape's default), "
+               f"got {list(ob.size)}")  # fmt: skip
+        if ob.shape == "hammer":
+            _check(ob.size[3] >= ob.size[1] and ob.size[4] < ob.size[2], f"{f}.size",
+                   f"a hammer's head must be at least as long as its handle is wide (head "
+                   f"length y >= handle y) and its side shorter than the handle, "
+                   f"got {list(ob.size)}")  # fmt: skip
+    if ob.com_offset is not None:
+        _check(len(ob.com_offset) == 3 and all(_finite(v) for v in ob.com_offset)
+               and math.dist(ob.com_offset, (0, 0, 0)) <= 0.3, f"{f}.com_offset",
+               f"must be [x, y, z] in m within 0.3 m of the grasp centre (null: the shape's own "
+               f"centre of mass), got {list(ob.com_offset)}")  # fmt: skip
+
+
 def validate(cfg: TrainConfig) -> None:
     """Range checks the schema's types cannot express."""
-    from torchrl_energy.motion import MOTIONS
-
-    _check(cfg.task.mass > 0, "task.mass", f"must be > 0 kg, got {cfg.task.mass}")
-    _check(cfg.task.motion in MOTIONS, "task.motion", f"must be one of {MOTIONS}")
-    _check(cfg.task.duration > 0, "task.duration", "must be > 0 s")
+    _validate_motion(cfg.task.motion)
+    _validate_object(cfg.task.object)
+    _check(_pos(cfg.task.duration), "task.duration", "must be a finite number of s > 0")
+    _check(_pos(cfg.task.control_period) and cfg.task.control_period <= cfg.task.duration,
+           "task.control_period",
+           f"must be in (0, task.duration] s, got {cfg.task.control_period}")  # fmt: skip
     _check(cfg.method.name in METHODS, "method.name", f"must be one of {METHODS}")
     _check(cfg.env.sensor in ("ideal", "realistic"), "env.sensor", "must be ideal or realistic")
     _check(":" in cfg.env.factory, "env.factory", "must be 'module:function'")
@@ -201,11 +529,42 @@ def validate(cfg: TrainConfig) -> None:
     _check(p.method in ("cem", "gradient"), "planner.method", "must be cem or gradient")
     _check(p.uncertainty in ("particles", "moments"), "planner.uncertainty", "particles or moments")
     _check(0 <= p.force_min < p.force_max, "planner.force_min", "need 0 <= force_min < force_max")
+    _check(math.isfinite(p.force_max), "planner.force_max", f"must be finite, got {p.force_max}")
+    _check(p.horizon >= 1, "planner.horizon", f"must be >= 1 control step, got {p.horizon}")
     _check(1 <= p.knots <= p.horizon, "planner.knots", "must be in [1, horizon]")
+    for name in ("particles", "candidates", "iterations"):
+        v = getattr(p, name)
+        _check(v >= 1, f"planner.{name}", f"must be >= 1, got {v}")
+    _check(1 <= p.elites <= p.candidates, "planner.elites",
+           f"must be in [1, candidates={p.candidates}], got {p.elites}")  # fmt: skip
+    _check(p.gradient_steps >= 1, "planner.gradient_steps", f"must be >= 1, got {p.gradient_steps}")
+    _check(_pos(p.learning_rate), "planner.learning_rate", "must be a finite number > 0")
+    _check(math.isfinite(p.risk) and p.risk >= 0, "planner.risk",
+           f"must be >= 0 (0: expected cost; > 0: risk-averse), got {p.risk}")  # fmt: skip
+    for name in ("max_force_change", "max_force_decrease"):
+        _check(_pos(getattr(p, name)), f"planner.{name}", "must be a finite number of N > 0")
+    me = cfg.method
+    for name in ("energy_scale", "force_scale", "state_scale"):
+        _check(_pos(getattr(me, name)), f"method.{name}",
+               f"must be a finite number > 0, got {getattr(me, name)}")  # fmt: skip
+    for name in ("effort_weight", "fixed_force", "base_force"):
+        v = getattr(me, name)
+        _check(math.isfinite(v) and v >= 0, f"method.{name}", f"must be finite and >= 0, got {v}")
+    _check(math.isfinite(me.gain), "method.gain", f"must be finite, got {me.gain}")
+    _check(math.isfinite(me.height_goal) and me.height_goal > 0, "method.height_goal",
+           f"must be a finite height > 0 m, got {me.height_goal}")  # fmt: skip
+    mo = cfg.model
+    _check(mo.iterations >= 0, "model.iterations", f"must be >= 0, got {mo.iterations}")
+    _check(_pos(mo.learning_rate), "model.learning_rate", "must be a finite number > 0")
+    _check(mo.max_points >= 1, "model.max_points", f"must be >= 1, got {mo.max_points}")
+    _check(0 <= mo.clip_quantile < 0.5, "model.clip_quantile",
+           f"must be in [0, 0.5), got {mo.clip_quantile}")  # fmt: skip
     _check(cfg.model.num_features >= 2 and cfg.model.num_features % 2 == 0,
            "model.num_features", "must be even and >= 2")  # fmt: skip
     lp = cfg.loop
     _check(lp.trials >= 1, "loop.trials", "must be >= 1")
+    _check(_pos(lp.random_hold), "loop.random_hold", "must be a finite number of s > 0")
+    _check(math.isfinite(lp.random_force_max), "loop.random_force_max", "must be finite")
     _check(0 <= lp.random_trials <= lp.trials, "loop.random_trials", "must be in [0, trials]")
     _check(
         0 <= lp.random_force_min <= lp.random_force_max,

@@ -42,7 +42,7 @@ from torchrl.envs import Compose, EnvBase, TransformedEnv
 from torchrl_energy.baselines import FeedbackCtrl, FixedForce, RandomForce
 from torchrl_energy.config import LEARNING_METHODS, OBSERVED_METHODS, ConfigError, TrainConfig
 from torchrl_energy.models import FourierGaussianModel
-from torchrl_energy.motion import MotionPolicy, NominalMotion
+from torchrl_energy.motion import MotionPolicy
 from torchrl_energy.planners import PMPC
 from torchrl_energy.transforms import (
     EnergyAbstraction,
@@ -68,9 +68,18 @@ class EnvFault(RuntimeError):
     or refused a command). Envs raise subclasses; the run resumes from its last checkpoint."""
 
 
+# the object fields every env factory takes (``task.object``), besides mass
+OBJECT_KWARGS = ("shape", "size", "friction", "com_offset")
+
+
 def make_base_env(cfg: TrainConfig, seed: int) -> EnvBase:
     """Build the env from ``env.factory`` ('module:function'), by name: this package never
-    imports an env implementation."""
+    imports an env implementation.
+
+    The factory is called as ``factory(mass=, motion=, duration=, seed=, shape=, size=,
+    friction=, com_offset=, **env.kwargs)``: the task's object (``task.object.*``; ``size`` and
+    ``com_offset`` None for the shape's own) and its ``NominalMotion`` (``task.motion.*``).
+    """
     module, _, func = cfg.env.factory.partition(":")
     try:
         factory = getattr(importlib.import_module(module), func)
@@ -80,11 +89,22 @@ def make_base_env(cfg: TrainConfig, seed: int) -> EnvBase:
         ) from None
     kwargs = dict(cfg.env.kwargs)
     kwargs.setdefault("sensor", cfg.env.sensor)  # a preset name the env resolves
+    obj = cfg.task.object
+    for name in ("mass", *OBJECT_KWARGS):
+        if name in kwargs:  # the undocumented way of earlier versions
+            raise ConfigError(
+                f"config field 'env.kwargs.{name}': the object is the task's now; set "
+                f"task.object.{name} instead"
+            )
     return factory(
-        mass=cfg.task.mass,
-        motion=NominalMotion(cfg.task.motion),
+        mass=obj.mass,
+        motion=cfg.task.motion.build(),
         duration=cfg.task.duration,
         seed=seed,
+        shape=obj.shape,
+        size=None if obj.size is None else tuple(obj.size),
+        friction=obj.friction,
+        com_offset=None if obj.com_offset is None else tuple(obj.com_offset),
         **kwargs,
     )
 
@@ -100,13 +120,7 @@ class LearningRun:
         self.cfg = cfg
         self.echo = echo
         self.dir = Path(cfg.resume) if cfg.resume else Path(cfg.out_dir) / cfg.run_name
-        if not cfg.resume and (self.dir / "checkpoint.pt").exists():
-            # a new run under a used name: keep the old one beside it, never overwrite it
-            old = self.dir.with_name(f"{self.dir.name}.{time.strftime('%Y%m%d-%H%M%S')}")
-            self.dir.rename(old)
-            echo(f"moved the previous run {self.dir} to {old}")
-        self.dir.mkdir(parents=True, exist_ok=True)
-        self.motion = NominalMotion(cfg.task.motion)
+        self.motion = cfg.task.motion.build()
         self.learning = cfg.method.name in LEARNING_METHODS
         m = cfg.method
         self.cost = MassFluctuationCost(
@@ -147,15 +161,22 @@ class LearningRun:
             transforms.append(ObjectObservedState())
         elif m.name == "interaction_observed":
             transforms.append(InteractionObservedState())
-        self.env = TransformedEnv(
-            make_base_env(cfg, seed=cfg.seed),
-            Compose(*transforms, self.cost, self.planner.primer()),
-        )
+        base = make_base_env(cfg, seed=cfg.seed)
+        _check_truth_available(base, m.name, cfg.env.name)
+        _check_control_period(base, cfg.task.control_period, cfg.env.name)
+        self.env = TransformedEnv(base, Compose(*transforms, self.cost, self.planner.primer()))
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000))
         self.metrics: list[dict] = []
         self.trial = 0
         self.interaction = 0.0
         self.recorder = None
+        # only now, with the config checked and the env built, is anything on disk touched
+        if not cfg.resume and (self.dir / "checkpoint.pt").exists():
+            # a new run under a used name: keep the old one beside it, never overwrite it
+            old = self.dir.with_name(f"{self.dir.name}.{time.strftime('%Y%m%d-%H%M%S')}")
+            self.dir.rename(old)
+            echo(f"moved the previous run {self.dir} to {old}")
+        self.dir.mkdir(parents=True, exist_ok=True)
 
     # --- policies ---
     def _policy(self, trial: int):
@@ -252,12 +273,12 @@ class LearningRun:
 
     def _metrics(self, traj: TensorDictBase, k: int, collect_s: float, fit: dict) -> dict:
         nxt = traj["next"]
-        duration = float(nxt["privileged", "grasp_duration"][-1])
+        period = self.cfg.task.control_period
+        duration = grasp_duration(traj, period)
         steps = traj.shape[0]
-        self.interaction += steps * self.cfg.task.control_period
+        self.interaction += steps * period
         valid = nxt["energy", "valid"].squeeze(-1)
         masses = nxt["energy", "mass"].squeeze(-1)[valid]
-        true = float(nxt["privileged", "mass"][0])
         ref = float(nxt["energy", "mass_reference"][-1])
         latency = traj.get(("planner", "latency"), None)
         row = {
@@ -265,15 +286,12 @@ class LearningRun:
             "policy": "random" if self.learning and k < self.cfg.loop.random_trials else "learned",
             "grasp_duration": round(duration, 3),
             "held": not bool(nxt["terminated"].any()),
-            "duration": round(steps * self.cfg.task.control_period, 3),
+            "duration": round(steps * period, 3),
             "interaction_time": round(self.interaction, 3),
             "mass_estimate_mean": round(float(masses.mean()), 4) if len(masses) else None,
             "mass_estimate_final": round(ref, 4),
-            "true_mass": _finite(true, 6),
-            "mass_rel_err": _finite(abs(ref - true) / true, 4) if ref > 0 else None,
+            **truth_metrics(nxt, ref),
             "mean_force": round(float(traj["action"][:, 6].mean()), 3),
-            # a real hand may not measure slip (NaN): None in the metrics, not NaN
-            "max_slip_mm": _finite(float(nxt["privileged", "slip"].max()), 3),
             "force_floor": round(self.planner.f_min, 3),  # after this trial
             "model_nll": round(fit["nll_per_point"], 4) if "nll_per_point" in fit else None,
             "model_points": fit.get("points"),
@@ -333,12 +351,9 @@ class LearningRun:
                 f"checkpoint {path} has version {version}, this code reads version "
                 f"{CHECKPOINT_VERSION}: resume it with the release that wrote it, or start over"
             )
-        if state["config"] != _identity(self.cfg):
-            diff = {
-                k: (state["config"].get(k), v)
-                for k, v in _identity(self.cfg).items()
-                if state["config"].get(k) != v
-            }
+        saved, now = _comparable(state["config"]), _comparable(_identity(self.cfg))
+        if saved != now:
+            diff = {k: (saved.get(k), v) for k, v in now.items() if saved.get(k) != v}
             raise CheckpointError(
                 f"checkpoint {path} was written by another configuration (saved, now): {diff}; "
                 "resume with the same task, method, model, planner, loop and seed"
@@ -355,7 +370,7 @@ class LearningRun:
         return True
 
     def run(self) -> list[dict]:
-        from torchrl_energy.logging import RunRecorder, progress_line
+        from torchrl_energy.logging import RunRecorder, progress_line, summary_text
         from torchrl_energy.plots import plot_learning
 
         resumed = self.restore() if self.cfg.resume else False
@@ -364,6 +379,11 @@ class LearningRun:
             self.recorder = RunRecorder(self.dir / "recording.rrd", resume=resumed)
         if resumed:
             self.echo(f"resumed {self.dir} at trial {self.trial}")
+            if self.trial >= self.cfg.loop.trials:
+                self.echo(f"the run already has {self.trial} trials (loop.trials="
+                          f"{self.cfg.loop.trials}): raise loop.trials to extend it")  # fmt: skip
+            if self.recorder is not None and self.recorder.earlier is not None:
+                self.echo(f"the earlier recording is kept as {self.recorder.earlier}")
         # metrics.jsonl always matches the checkpoint (a killed trial left no line)
         with open(self.dir / "metrics.jsonl", "w") as fh:
             for row in self.metrics:
@@ -396,11 +416,81 @@ class LearningRun:
         outputs += ["learning.png"] if self.cfg.log.plots else []
         outputs += ["recording.rrd"] if self.cfg.log.rerun else []
         self.echo(f"outputs in {self.dir}/: {', '.join(outputs)}")
+        if self.cfg.log.progress:
+            self.echo(summary_text(self.metrics, self.cfg.task.duration))
         return self.metrics
+
+
+# the ground truth each baseline's state is built from (energy_tactile needs none)
+METHOD_TRUTH = {
+    "energy_observed": ("object_trajectory", "object_orientation"),
+    "object_observed": ("object_position", "object_linear_velocity"),
+    "interaction_observed": ("object_position",),
+}
+
+
+def _check_truth_available(env: EnvBase, method: str, env_name: str) -> None:
+    have = set(env.observation_spec.keys(True, True))
+    missing = [k for k in METHOD_TRUTH.get(method, ()) if ("privileged", k) not in have]
+    if missing:
+        env.close()
+        raise ConfigError(
+            f"config field 'method.name': {method} builds its state from ground truth "
+            f"('privileged', {missing[0]!r}) that env {env_name!r} does not supply (a real hand "
+            "measures no object pose); use method=energy_tactile, which needs touch alone"
+        )
+
+
+def _check_control_period(env: EnvBase, period: float, env_name: str) -> None:
+    """The loop counts time in ``task.control_period``; the env steps in its own period."""
+    actual = getattr(env, "control_period", None)
+    if actual is not None and abs(float(actual) - period) > 1e-9:
+        env.close()
+        raise ConfigError(
+            f"config field 'task.control_period': {period:g} s, but env {env_name!r} steps every "
+            f"{float(actual):g} s (its control rate); set task.control_period={float(actual):g}"
+        )
 
 
 def _finite(x: float, digits: int) -> float | None:
     return round(x, digits) if math.isfinite(x) else None
+
+
+def grasp_duration(traj: TensorDictBase, control_period: float) -> float:
+    """How long a trial held the object, s, from the env's own done flags (no ground truth).
+
+    A trial ends at its first ``terminated`` step (the env's loss rule: the simulator's slip
+    limit, or the fingertips losing contact on a real hand); the steps before it held. A trial
+    that never terminates held for all its steps."""
+    steps = traj.shape[0]
+    lost = bool(traj["next", "terminated"].any())
+    return (steps - 1 if lost else steps) * control_period
+
+
+TRUTH_METRICS = ("true_mass", "mass_rel_err", "max_slip_mm")
+
+
+def truth_metrics(nxt: TensorDictBase, mass_reference: float) -> dict:
+    """The figures only ground truth gives (the true mass, the mass error, the slip), for the
+    ``("privileged", ...)`` keys the env emits; absent (not None, not NaN) for the rest.
+    ``ground_truth`` lists the ones measured, so a reader knows what a run could measure."""
+    row: dict = {}
+    true = _privileged(nxt, "mass")
+    if true is not None and math.isfinite(float(true[0])) and float(true[0]) > 0:
+        m = float(true[0])
+        row["true_mass"] = round(m, 6)
+        if mass_reference > 0:
+            row["mass_rel_err"] = round(abs(mass_reference - m) / m, 4)
+    slip = _privileged(nxt, "slip")
+    if slip is not None and torch.isfinite(slip).any():
+        row["max_slip_mm"] = round(float(slip[torch.isfinite(slip)].max()), 3)
+    row["ground_truth"] = [k for k in ("true_mass", "max_slip_mm") if k in row]
+    return row
+
+
+def _privileged(td: TensorDictBase, name: str) -> torch.Tensor | None:
+    truth = td.get("privileged", None)
+    return None if truth is None else truth.get(name, None)
 
 
 def _clip_states(data: TensorDictBase, q: float, key=("energy", "state")) -> TensorDictBase:
@@ -425,6 +515,34 @@ def _identity(cfg: TrainConfig) -> dict:
     """The parts of the configuration a checkpoint must match to be resumed."""
     d = dataclasses.asdict(cfg)
     return {k: d[k] for k in ("env", "task", "method", "model", "planner", "loop", "seed")}
+
+
+# what a resume may change: the budget (a run is extended by raising it)
+RESUMABLE = ("loop.trials",)
+
+
+def _upgraded_identity(identity: dict) -> dict:
+    """An identity of an earlier version (``task.mass``, ``task.motion`` a kind's name) in
+    today's task layout, every task field filled in, so that its runs still resume."""
+    from omegaconf import OmegaConf
+
+    from torchrl_energy.config import TaskConfig, upgrade_legacy_task
+
+    upgraded = upgrade_legacy_task(identity)
+    if upgraded is identity:
+        return identity
+    task = OmegaConf.merge(OmegaConf.structured(TaskConfig), upgraded["task"])
+    return {**upgraded, "task": dataclasses.asdict(OmegaConf.to_object(task))}
+
+
+def _comparable(identity: dict) -> dict:
+    """A checkpoint's identity without the fields a resume may change."""
+    identity = _upgraded_identity(identity)
+    out = {k: dict(v) if isinstance(v, dict) else v for k, v in identity.items()}
+    for name in RESUMABLE:
+        group, field = name.split(".")
+        out.get(group, {}).pop(field, None)
+    return out
 
 
 def _write_config(cfg: TrainConfig, path: Path) -> None:

@@ -19,6 +19,16 @@ quarter to a third of the weight, so the holding force depends on the motion. Y-
 because at 0.8-1.0 s the simulated box creeps in the hand at every force (a soft-contact solver
 effect, see ``docs/RESULTS.md``).
 
+``mixed`` runs the three motions in sequence (a ``schedule`` of ``MotionSegment``s, each a kind,
+a period, an amplitude and a whole number of cycles; by default z_lift, xz_circle, y_rotate in
+turn, ~``segment`` s each, at speeds drawn from ``speed_range`` with ``seed``), so that the load
+on the grasp changes within a trial. Each motion returns to its start only at whole cycles, and
+XZ-circle and Y-rotate still move there (v = A omega), so a segment is not cut: its phase rate
+rises from 0 over ``ramp`` s, runs whole cycles, and falls back to 0 over ``ramp`` s, ending at
+the start at rest (phase, rate and phase acceleration continuous: C, C' and C'' are continuous at
+every switch). A segment lasts ``cycles * period + ramp`` s; after the last one the schedule
+starts over. The schedule is a pure function of the fields, so every trial is the same.
+
 The control signal of a step is u = [v_C (3), omega_C (3)] at the *end* of the control period
 (`command`); a controller that ramps linearly to it tracks C(t) with piecewise-constant
 acceleration.
@@ -28,15 +38,30 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import random
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictModuleBase
 
-__all__ = ["DEFAULT_PERIOD", "MOTIONS", "MotionPolicy", "NominalMotion", "MotionState"]
+__all__ = [
+    "DEFAULT_AMPLITUDE",
+    "DEFAULT_PERIOD",
+    "KINDS",
+    "MOTIONS",
+    "MotionPolicy",
+    "MotionSegment",
+    "MotionState",
+    "NominalMotion",
+]
 
-MOTIONS = ("z_lift", "xz_circle", "y_rotate")
+MOTIONS = ("z_lift", "xz_circle", "y_rotate")  # the periodic kinds
+KINDS = (*MOTIONS, "mixed")  # every kind NominalMotion takes
 DEFAULT_PERIOD = {"z_lift": 0.8, "xz_circle": 0.7, "y_rotate": 1.2}  # s
+DEFAULT_AMPLITUDE = {"z_lift": 0.04, "xz_circle": 0.04, "y_rotate": math.radians(25.0)}  # m, m, rad
+# a generated mixed schedule covers at least this long before it repeats (a 25 s trial plus the
+# planner's horizon), s
+MIXED_COVER = 60.0
 
 
 @dataclasses.dataclass
@@ -51,16 +76,58 @@ class MotionState:
 
 
 @dataclasses.dataclass(frozen=True)
+class MotionSegment:
+    """One segment of a ``mixed`` motion: ``cycles`` whole periods of one periodic kind.
+
+    Args:
+        kind: one of ``MOTIONS``.
+        period: s, > 0; None: ``DEFAULT_PERIOD[kind]``.
+        amplitude: m (z_lift, xz_circle) or rad (y_rotate), >= 0; None: ``DEFAULT_AMPLITUDE``.
+        cycles: whole periods, >= 1 (the segment lasts ``cycles * period + ramp`` s).
+    """
+
+    kind: str = "z_lift"
+    period: float | None = None
+    amplitude: float | None = None
+    cycles: int = 4
+
+    def __post_init__(self) -> None:
+        if self.kind not in MOTIONS:
+            raise ValueError(f"motion.schedule[].kind must be one of {MOTIONS}, got {self.kind!r}")
+        if self.period is None:
+            object.__setattr__(self, "period", DEFAULT_PERIOD[self.kind])
+        if self.amplitude is None:
+            object.__setattr__(self, "amplitude", DEFAULT_AMPLITUDE[self.kind])
+        if not (math.isfinite(self.period) and self.period > 0):
+            raise ValueError(f"motion.schedule[].period must be > 0 s, got {self.period}")
+        if not (math.isfinite(self.amplitude) and self.amplitude >= 0):
+            raise ValueError(f"motion.schedule[].amplitude must be >= 0, got {self.amplitude}")
+        if not (int(self.cycles) == self.cycles and self.cycles >= 1):
+            raise ValueError(
+                f"motion.schedule[].cycles must be a whole number >= 1, got {self.cycles}"
+            )
+
+
+@dataclasses.dataclass(frozen=True)
 class NominalMotion:
     """A periodic nominal motion of the grasp centroid.
 
     Args:
-        kind: one of ``MOTIONS``.
+        kind: one of ``KINDS`` (the periodic ``MOTIONS`` or ``mixed``).
         amplitude: m for ``z_lift`` / ``xz_circle`` (half the peak-to-peak travel / the radius),
-            rad for ``y_rotate``. Default per kind when None: 0.04 m, 0.04 m, 25 deg.
-        period: s, > 0. Default per kind when None: ``DEFAULT_PERIOD``.
-        ramp: s, time over which the phase rate rises from 0 to 2 pi / period (>= 0).
+            rad for ``y_rotate``. Default per kind when None: 0.04 m, 0.04 m, 25 deg. ``mixed``:
+            None (each segment has its own).
+        period: s, > 0. Default per kind when None: ``DEFAULT_PERIOD``. ``mixed``: None.
+        ramp: s, time over which the phase rate rises from 0 to 2 pi / period (>= 0); ``mixed``:
+            also the time over which it falls to 0 at the end of each segment (> 0).
         pivot: ``y_rotate`` only: pivot minus centroid at t = 0, world frame, m.
+        schedule: ``mixed`` only: the segments in order (``MotionSegment``s or dicts of their
+            fields); None: generated from ``seed``, ``segment`` and ``speed_range``.
+        seed: ``mixed`` only: seeds the generated schedule's speeds.
+        segment: ``mixed`` only: target length of a generated segment, s (rounded to whole
+            cycles, at least ``ramp / period`` of them).
+        speed_range: ``mixed`` only: a generated segment runs at ``DEFAULT_PERIOD[kind] / v``
+            with v uniform in this range (1: the default speed, 2: twice as fast).
     """
 
     kind: str = "z_lift"
@@ -68,10 +135,22 @@ class NominalMotion:
     period: float | None = None
     ramp: float = 0.8
     pivot: tuple[float, float, float] = (-0.061, 0.0, 0.095)
+    schedule: tuple[MotionSegment, ...] | None = None
+    seed: int = 0
+    segment: float = 4.0
+    speed_range: tuple[float, float] = (1.0, 1.5)
 
     def __post_init__(self) -> None:
-        if self.kind not in MOTIONS:
-            raise ValueError(f"motion.kind must be one of {MOTIONS}, got {self.kind!r}")
+        if self.kind not in KINDS:
+            raise ValueError(f"motion.kind must be one of {KINDS}, got {self.kind!r}")
+        if self.kind == "mixed":
+            self._init_mixed()
+            return
+        if self.schedule is not None:
+            raise ValueError(
+                f"motion.schedule is for kind 'mixed' only, got kind {self.kind!r}: drop it or "
+                "set motion.kind=mixed"
+            )
         if self.period is None:
             object.__setattr__(self, "period", DEFAULT_PERIOD[self.kind])
         if not self.period > 0:
@@ -84,8 +163,70 @@ class NominalMotion:
         if not self.amplitude >= 0:
             raise ValueError(f"motion.amplitude must be >= 0, got {self.amplitude}")
 
+    def _init_mixed(self) -> None:
+        for name in ("period", "amplitude"):
+            if getattr(self, name) is not None:
+                raise ValueError(
+                    f"motion.{name} is not used by kind 'mixed' (each segment has its own), got "
+                    f"{getattr(self, name)}: leave it null and set motion.schedule or "
+                    "motion.speed_range"
+                )
+        if not (math.isfinite(self.ramp) and self.ramp > 0):
+            raise ValueError(
+                f"motion.ramp must be > 0 s for kind 'mixed' (segments blend through rest over "
+                f"it), got {self.ramp}"
+            )
+        if self.schedule is None:
+            rng_ok = len(self.speed_range) == 2
+            lo, hi = (float(v) for v in self.speed_range) if rng_ok else (0.0, 0.0)
+            if not (rng_ok and 0 < lo <= hi and math.isfinite(hi)):
+                raise ValueError(
+                    f"motion.speed_range must be [low, high] with 0 < low <= high, got "
+                    f"{list(self.speed_range)}"
+                )
+            if not (math.isfinite(self.segment) and self.segment > 0):
+                raise ValueError(f"motion.segment must be > 0 s, got {self.segment}")
+            object.__setattr__(self, "speed_range", (lo, hi))
+            rng = random.Random(self.seed)
+            segments, total = [], 0.0
+            while total < MIXED_COVER:
+                kind = MOTIONS[len(segments) % len(MOTIONS)]
+                period = DEFAULT_PERIOD[kind] / rng.uniform(lo, hi)
+                # whole cycles nearest the target length, and enough that the two ramps fit
+                cycles = max(math.ceil(self.ramp / period - 1e-9),
+                             round((self.segment - self.ramp) / period), 1)  # fmt: skip
+                segments.append(MotionSegment(kind, period, None, cycles))
+                total += cycles * period + self.ramp
+        else:
+            segments = [
+                seg if isinstance(seg, MotionSegment) else MotionSegment(**dict(seg))
+                for seg in self.schedule
+            ]
+            if not segments:
+                raise ValueError("motion.schedule must hold at least one segment, got []")
+            for i, seg in enumerate(segments):
+                if seg.cycles * seg.period < self.ramp - 1e-12:
+                    raise ValueError(
+                        f"motion.schedule[{i}]: cycles x period = {seg.cycles * seg.period:g} s "
+                        f"is shorter than motion.ramp = {self.ramp:g} s (the rate could not rise "
+                        "and fall back): raise its cycles or lower motion.ramp"
+                    )
+        object.__setattr__(self, "schedule", tuple(segments))
+
+    @property
+    def switch_times(self) -> torch.Tensor:
+        """``mixed``: the end of each segment in the first pass of the schedule, s ([S])."""
+        if self.kind != "mixed":
+            raise AttributeError(f"switch_times is for kind 'mixed', not {self.kind!r}")
+        d = torch.tensor(
+            [s.cycles * s.period + self.ramp for s in self.schedule], dtype=torch.float64
+        )
+        return torch.cumsum(d, 0)
+
     @property
     def omega(self) -> float:
+        if self.kind == "mixed":
+            raise AttributeError("a 'mixed' motion has no single rate; see its schedule")
         return 2 * math.pi / self.period
 
     def phase(self, t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -103,43 +244,41 @@ class NominalMotion:
 
     def state(self, t: torch.Tensor) -> MotionState:
         """Centroid kinematics at times ``t`` (any shape, s)."""
+        if self.kind == "mixed":
+            return self._mixed_state(t)
         phi, dphi, ddphi = self.phase(t)
-        a = self.amplitude
-        s, c = torch.sin(phi), torch.cos(phi)
-        zero = torch.zeros_like(phi)
-        if self.kind == "z_lift":
-            pos = torch.stack([zero, zero, a * (1 - c)], -1)
-            vel = torch.stack([zero, zero, a * s * dphi], -1)
-            acc = torch.stack([zero, zero, a * (c * dphi**2 + s * ddphi)], -1)
-            rot = torch.zeros_like(pos)
-            angvel = torch.zeros_like(pos)
-        elif self.kind == "xz_circle":
-            pos = torch.stack([a * s, zero, a * (1 - c)], -1)
-            vel = torch.stack([a * c * dphi, zero, a * s * dphi], -1)
-            acc = torch.stack(
-                [a * (-s * dphi**2 + c * ddphi), zero, a * (c * dphi**2 + s * ddphi)], -1
-            )
-            rot = torch.zeros_like(pos)
-            angvel = torch.zeros_like(pos)
-        else:  # y_rotate: theta = a sin(phi) about world y through the pivot
-            theta = a * s
-            dtheta = a * c * dphi
-            ddtheta = a * (-s * dphi**2 + c * ddphi)
-            px, _, pz = self.pivot
-            # lever r = C - pivot, rotated about y: r(theta) = R_y(theta) r0
-            r0x, r0z = -px, -pz
-            ct, st = torch.cos(theta), torch.sin(theta)
-            rx = ct * r0x + st * r0z
-            rz = -st * r0x + ct * r0z
-            pos = torch.stack([rx - r0x, zero, rz - r0z], -1)
-            # v = omega x r with omega = (0, dtheta, 0): (dtheta rz, 0, -dtheta rx)
-            vel = torch.stack([dtheta * rz, zero, -dtheta * rx], -1)
-            acc = torch.stack(
-                [ddtheta * rz - dtheta**2 * rx, zero, -ddtheta * rx - dtheta**2 * rz], -1
-            )
-            rot = torch.stack([zero, theta, zero], -1)
-            angvel = torch.stack([zero, dtheta, zero], -1)
-        return MotionState(pos, vel, acc, rot, angvel)
+        return _kinematics(self.kind, self.amplitude, phi, dphi, ddphi, self.pivot)
+
+    def _mixed_state(self, t: torch.Tensor) -> MotionState:
+        t = torch.as_tensor(t, dtype=torch.float64).clamp_min(0.0)
+        segs, tr = self.schedule, self.ramp
+        ends = self.switch_times
+        total = float(ends[-1])
+        length = torch.tensor([s.cycles * s.period + tr for s in segs], dtype=torch.float64)
+        omega = torch.tensor([2 * math.pi / s.period for s in segs], dtype=torch.float64)
+        turns = torch.tensor([2 * math.pi * s.cycles for s in segs], dtype=torch.float64)
+        amp = torch.tensor([s.amplitude for s in segs], dtype=torch.float64)
+        kind = torch.tensor([MOTIONS.index(s.kind) for s in segs])
+        local = torch.remainder(t, total)  # the schedule repeats; each segment ends at rest
+        i = torch.searchsorted(ends, local, right=True).clamp(max=len(segs) - 1)
+        tau = local - (ends[i] - length[i])
+        w, n, d = omega[i], turns[i], length[i]
+        # the phase rate rises over the first ramp and falls over the last (mirror image)
+        up = _ramp_phase(w, tau.clamp(max=tr), tr)
+        down = _ramp_phase(w, (d - tau).clamp(min=0.0, max=tr), tr)
+        first, last = tau < tr, tau > d - tr
+        phi = torch.where(first, up[0], torch.where(last, n - down[0], w * (tr / 2 + tau - tr)))
+        dphi = torch.where(first, up[1], torch.where(last, down[1], w))
+        ddphi = torch.where(first, up[2], torch.where(last, -down[2], torch.zeros_like(w)))
+        a = amp[i]
+        parts = [_kinematics(k, a, phi, dphi, ddphi, self.pivot) for k in MOTIONS]
+        out = []
+        for field in dataclasses.fields(MotionState):
+            value = getattr(parts[0], field.name)
+            for k in range(1, len(MOTIONS)):
+                value = torch.where((kind[i] == k)[..., None], getattr(parts[k], field.name), value)
+            out.append(value)
+        return MotionState(*out)
 
     def command(self, t: torch.Tensor) -> torch.Tensor:
         """u[..., :6] = [v_C, omega_C] at times ``t`` (pass the end of each control period)."""
@@ -147,9 +286,63 @@ class NominalMotion:
         return torch.cat([st.velocity, st.angular_velocity], -1)
 
     def peak_acceleration(self, samples: int = 2000) -> float:
-        """Largest |C''(t)| over one steady-state period, m/s^2."""
+        """Largest |C''(t)| over one steady-state period (``mixed``: over its whole schedule, at
+        ``samples`` points per segment), m/s^2."""
+        if self.kind == "mixed":
+            total = float(self.switch_times[-1])
+            t = torch.linspace(0, total, samples * len(self.schedule), dtype=torch.float64)
+            return float(self.state(t).acceleration.norm(dim=-1).max())
         t = self.ramp + torch.linspace(0, self.period, samples, dtype=torch.float64)
         return float(self.state(t).acceleration.norm(dim=-1).max())
+
+
+def _ramp_phase(
+    w: torch.Tensor, t: torch.Tensor, tr: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Phase, rate and acceleration over a rate ramp from 0 to ``w`` (smoothstep on the rate),
+    at times ``t`` in [0, ``tr``] s: NominalMotion.phase's ramp."""
+    u = t / tr
+    return (
+        w * tr * (u**3 - u**4 / 2),
+        w * (3 * u**2 - 2 * u**3),
+        w * (6 * u - 6 * u**2) / tr,
+    )
+
+
+def _kinematics(kind: str, a, phi, dphi, ddphi, pivot) -> MotionState:
+    """Centroid kinematics of one periodic kind at phase ``phi`` (rate ``dphi``, acceleration
+    ``ddphi``) and amplitude ``a`` (a float, or a tensor shaped like ``phi``)."""
+    s, c = torch.sin(phi), torch.cos(phi)
+    zero = torch.zeros_like(phi)
+    if kind == "z_lift":
+        pos = torch.stack([zero, zero, a * (1 - c)], -1)
+        vel = torch.stack([zero, zero, a * s * dphi], -1)
+        acc = torch.stack([zero, zero, a * (c * dphi**2 + s * ddphi)], -1)
+        rot = torch.zeros_like(pos)
+        angvel = torch.zeros_like(pos)
+    elif kind == "xz_circle":
+        pos = torch.stack([a * s, zero, a * (1 - c)], -1)
+        vel = torch.stack([a * c * dphi, zero, a * s * dphi], -1)
+        acc = torch.stack([a * (-s * dphi**2 + c * ddphi), zero, a * (c * dphi**2 + s * ddphi)], -1)
+        rot = torch.zeros_like(pos)
+        angvel = torch.zeros_like(pos)
+    else:  # y_rotate: theta = a sin(phi) about world y through the pivot
+        theta = a * s
+        dtheta = a * c * dphi
+        ddtheta = a * (-s * dphi**2 + c * ddphi)
+        px, _, pz = pivot
+        # lever r = C - pivot, rotated about y: r(theta) = R_y(theta) r0
+        r0x, r0z = -px, -pz
+        ct, st = torch.cos(theta), torch.sin(theta)
+        rx = ct * r0x + st * r0z
+        rz = -st * r0x + ct * r0z
+        pos = torch.stack([rx - r0x, zero, rz - r0z], -1)
+        # v = omega x r with omega = (0, dtheta, 0): (dtheta rz, 0, -dtheta rx)
+        vel = torch.stack([dtheta * rz, zero, -dtheta * rx], -1)
+        acc = torch.stack([ddtheta * rz - dtheta**2 * rx, zero, -ddtheta * rx - dtheta**2 * rz], -1)
+        rot = torch.stack([zero, theta, zero], -1)
+        angvel = torch.stack([zero, dtheta, zero], -1)
+    return MotionState(pos, vel, acc, rot, angvel)
 
 
 class MotionPolicy(TensorDictModuleBase):

@@ -23,16 +23,17 @@ __all__ = ["main"]
 
 def _job(raw) -> dict | None:
     """One Hydra job: validate the composed config and run (or skip) the learning run."""
+    from hydra.core.hydra_config import HydraConfig
     from omegaconf import OmegaConf
 
-    from torchrl_energy.config import TrainConfig, validate
+    from torchrl_energy.config import TrainConfig, default_run_name, validate
     from torchrl_energy.loop import summarize, train
 
     node = OmegaConf.merge(OmegaConf.structured(TrainConfig), raw)
-    if node.run_name is None:
-        node.run_name = f"{node.task.name}_{node.method.label or node.method.name}_seed{node.seed}"
     cfg: TrainConfig = OmegaConf.to_object(node)
     validate(cfg)
+    if cfg.run_name is None:  # the job's own overrides: its task fields name the run
+        cfg.run_name = default_run_name(cfg, list(HydraConfig.get().overrides.task))
     run_dir = os.path.join(cfg.out_dir, cfg.run_name)
     if os.path.exists(os.path.join(run_dir, "done")):
         print(f"skip {run_dir}: finished")

@@ -10,9 +10,11 @@ unchanged:
   positions, on the reported base pose); ``("tactile", "contact")`` [W, F]; ``("tactile",
   "time")`` [W] s since the grasp was acquired;
 * ``("proprio", "qpos")`` [J]: the joint positions of the last sample;
-* ``("privileged", ...)``: what the server supplies (a simulator all of it; a real hand usually
-  nothing) and NaN otherwise; ``mass`` falls back to the ``mass`` argument (the weighed object,
-  used for evaluation only), ``grasp_duration`` is counted here.
+* ``("privileged", ...)``: only the ground-truth keys the server announces in its ``welcome``
+  (a simulator all of them; a real hand usually none), plus ``mass`` when the ``mass`` argument
+  gives the weighed object (evaluation only) and ``grasp_duration`` (counted here) whenever any
+  is present. A server with no ground truth and no ``mass`` gives no ``"privileged"`` entry at
+  all: the learning loop, its metrics and ``eval`` run on tactile and proprioceptive keys alone.
 
 ``terminated`` when the server reports the object lost or fewer than two fingertips touch for a
 whole period; ``truncated`` at ``duration``. Faults raise: :class:`HardwareConnectionError` when
@@ -65,6 +67,10 @@ class HardwareHandEnv(EnvBase):
         command_validity: a command must reach the server within this many seconds of the
             observation it answers (its ``deadline``); default: the server's grace on a real-time
             server, no deadline on a lock-step one.
+        token: the server's owner token (``env.kwargs.token``; default
+            ``$TORCHRL_ENERGY_HAND_TOKEN``), sent in ``hello``.
+        takeover: replace a session another client still owns (the hand goes to its safe
+            state first); off: a busy hand is refused.
     """
 
     batch_locked = True
@@ -81,6 +87,8 @@ class HardwareHandEnv(EnvBase):
         reset_timeout: float = 30.0,
         retries: int = 2,
         command_validity: float | None = None,
+        token: str | None = None,
+        takeover: bool = False,
         dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
     ):
@@ -91,7 +99,9 @@ class HardwareHandEnv(EnvBase):
         self.duration = float(duration)
         self.known_mass = mass
         self.dtype = dtype
-        self.client = HardwareClient(address, timeout, reset_timeout, retries)
+        self.client = HardwareClient(
+            address, timeout, reset_timeout, retries, token=token, takeover=takeover
+        )
         welcome = self.client.connect()
         self._check_welcome(welcome)
         timing = welcome["timing"]
@@ -105,6 +115,10 @@ class HardwareHandEnv(EnvBase):
         self._steps = 0
         self._held_time = 0.0
         self._stamp = 0.0
+        served = [k for k in PRIVILEGED_SHAPES if k in set(welcome.get("privileged") or [])]
+        if mass is not None and "mass" not in served:
+            served.append("mass")
+        self.privileged_keys = tuple(served)
         self._make_specs(welcome["limits"])
 
     def _check_welcome(self, welcome: dict) -> None:
@@ -122,7 +136,7 @@ class HardwareHandEnv(EnvBase):
         specs = grasp_env_specs(
             self.window, self.n_fingers, self.description.num_joints,
             limits["max_linear_velocity"], limits["max_angular_velocity"],
-            limits["max_grasp_force"], self.dtype,
+            limits["max_grasp_force"], self.dtype, privileged=self.privileged_keys,
         )  # fmt: skip
         for name, spec in specs.items():
             setattr(self, name, spec)
@@ -192,14 +206,17 @@ class HardwareHandEnv(EnvBase):
 
         served = obs.get("privileged") or {}
         privileged = {}
-        for key, shape in PRIVILEGED_SHAPES.items():
+        for key in self.privileged_keys:
+            shape = PRIVILEGED_SHAPES[key](w, f)
             value = served.get(key)
             if value is None and key == "mass" and self.known_mass is not None:
                 value = [self.known_mass]
-            value = np.full(shape(w, f), np.nan) if value is None else np.asarray(value, float)
-            privileged[key] = t(value.reshape(shape(w, f)))
-        privileged["grasp_duration"] = t([self._held_time])
-        return TensorDict(
+            # an announced key missing from one observation (a dropped sensor): NaN, not absent
+            value = np.full(shape, np.nan) if value is None else np.asarray(value, float)
+            privileged[key] = t(value.reshape(shape))
+        if privileged:
+            privileged["grasp_duration"] = t([self._held_time])
+        out = TensorDict(
             {
                 "tactile": {
                     "force": t(force),
@@ -210,11 +227,13 @@ class HardwareHandEnv(EnvBase):
                     "time": t(np.asarray(obs["time"], float)),
                 },
                 "proprio": {"qpos": t(np.asarray(obs["qpos"][-1], float))},
-                "privileged": privileged,
             },
             batch_size=(),
             device=self.device,
         )
+        if privileged:
+            out["privileged"] = TensorDict(privileged, batch_size=(), device=self.device)
+        return out
 
     def close(self, *, raise_if_closed: bool = True) -> None:
         if getattr(self, "client", None) is not None:
@@ -234,12 +253,16 @@ class HardwareHandEnv(EnvBase):
 class SimServerProcess:
     """A sim hand server in a child process on a free loopback port (``endpoint``)."""
 
-    def __init__(self, args: list[str], startup_timeout: float = 120.0):
+    def __init__(
+        self, args: list[str], startup_timeout: float = 120.0, token: str | None = None
+    ):
         cmd = [sys.executable, "-m", "torchrl_energy.cli", "serve", "sim",
                "--address", "tcp://127.0.0.1:*", *args]  # fmt: skip
         env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "disable"))
         root = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
         env["PYTHONPATH"] = os.pathsep.join(filter(None, [root, env.get("PYTHONPATH")]))
+        if token is not None:  # through the environment: argv is readable by other users
+            env["TORCHRL_ENERGY_HAND_TOKEN"] = token
         self.proc = subprocess.Popen(
             cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env
         )
@@ -276,24 +299,44 @@ def make_env(
     sensor: str | None = None,
     spawn: str | None = None,
     server_args: list[str] | None = None,
+    truth: bool = True,
+    shape: str | None = None,
+    size: tuple[float, ...] | None = None,
+    friction: float | None = None,
+    com_offset: tuple[float, float, float] | None = None,
     **kwargs,
 ) -> HardwareHandEnv:
     """Factory for :class:`HardwareHandEnv` (the ``env.factory`` of ``recipes/env/hardware*``).
 
     ``spawn="sim"`` starts a sim server first (object ``mass``, fingertip ``sensor`` preset,
     ``server_args`` extra ``serve sim`` options) and connects to it; otherwise ``sensor`` is the
-    hand's business and is ignored.
+    hand's business and is ignored. ``truth=False`` uses no ground truth at all, as on a real
+    hand without a scale: the weighed ``mass`` is not reported, and a spawned sim server runs
+    with ``--no-truth``. ``shape``, ``size``, ``friction`` and ``com_offset`` (the task's object)
+    go to a spawned sim server; a real hand's object is what it is, and they are ignored.
     """
     process = None
+    if not isinstance(truth, bool):
+        raise ValueError(f"env.kwargs.truth must be true or false, got {truth!r}")
     if spawn is not None:
         if spawn != "sim":
             raise ValueError(f"spawn must be 'sim' or None, got {spawn!r}")
         args = ["--mass", f"{mass if mass is not None else 0.9:g}",
                 "--sensor", sensor or "ideal", *(server_args or [])]  # fmt: skip
-        process = SimServerProcess(args)
+        if not truth:
+            args.append("--no-truth")
+        for flag, value in (("--shape", shape), ("--friction", friction)):
+            if value is not None:
+                args += [flag, f"{value:g}" if isinstance(value, float) else str(value)]
+        for flag, values in (("--size", size), ("--com-offset", com_offset)):
+            if values is not None:
+                args += [flag, *(f"{float(v):.9g}" for v in values)]
+        process = SimServerProcess(args, token=kwargs.get("token"))
         address = process.endpoint
     if mass is not None and not (math.isfinite(mass) and mass > 0):
         raise ValueError(f"mass must be a positive number of kg, got {mass!r}")
+    if not truth:
+        mass = None
     try:
         env = HardwareHandEnv(address=address, hand=hand, mass=mass, motion=motion,
                               duration=duration, seed=seed, **kwargs)  # fmt: skip

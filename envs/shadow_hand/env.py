@@ -59,7 +59,8 @@ class ShadowHandGraspEnv(EnvBase):
     """Shadow Hand fingertip grasp in MuJoCo (dm_control task) as a TorchRL env, batch size ().
 
     Args:
-        mass, size, friction: the object (override ``scene``'s fields when given).
+        mass, size, friction, shape, com_offset: the object (override ``scene``'s fields when
+            given; see ``SceneConfig``).
         motion: the trial's nominal motion, a ``NominalMotion`` or one of its kinds.
         sensor: fingertip sensor model (ideal by default).
         seed: seeds the reset jitter and the sensor noise.
@@ -83,14 +84,18 @@ class ShadowHandGraspEnv(EnvBase):
         controller: ControllerConfig | None = None,
         dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
+        shape: str | None = None,
+        com_offset: tuple[float, float, float] | None = None,
     ):
         super().__init__(device=device, batch_size=torch.Size([]))
-        overrides = {
-            k: v
-            for k, v in {"mass": mass, "size": size, "friction": friction}.items()
-            if v is not None
-        }
-        self.scene = dataclasses.replace(scene or SceneConfig(), **overrides)
+        obj = {"mass": mass, "size": size, "friction": friction, "shape": shape,
+               "com_offset": com_offset}  # fmt: skip
+        overrides = {k: v for k, v in obj.items() if v is not None}
+        base_scene = scene or SceneConfig()
+        if overrides.get("shape", base_scene.shape) != base_scene.shape:
+            # another shape without a size takes its own default size, not the base scene's
+            overrides.setdefault("size", None)
+        self.scene = dataclasses.replace(base_scene, **overrides)
         self.task_cfg = task or TaskConfig()
         self.sensor_cfg = sensor or TactileSensorConfig()
         self.motion = motion if isinstance(motion, NominalMotion) else NominalMotion(motion)
@@ -201,7 +206,8 @@ class ShadowHandGraspEnv(EnvBase):
 
     def __repr__(self) -> str:
         return (
-            f"{type(self).__name__}(mass={self.scene.mass}, motion={self.motion.kind}, "
+            f"{type(self).__name__}(shape={self.scene.shape}, mass={self.scene.mass}, "
+            f"friction={self.scene.friction}, motion={self.motion.kind}, "
             f"window={self.window}, fingers={self.n_fingers}, "
             f"sensor={'ideal' if self.sensor_cfg.ideal else self.sensor_cfg})"
         )
@@ -216,11 +222,14 @@ def make_env(
     seed: int | None = None,
     sensor_rate: float | None = None,
     duration: float | None = None,
+    shape: str | None = None,
+    com_offset: tuple[float, float, float] | None = None,
     **kwargs,
 ) -> ShadowHandGraspEnv:
     """Factory for :class:`ShadowHandGraspEnv` (picklable through ``functools.partial`` for
     ``ParallelEnv``). ``sensor`` may be a dict of :class:`TactileSensorConfig` fields;
-    ``sensor_rate`` (Hz) and ``duration`` (s) override the task's."""
+    ``sensor_rate`` (Hz) and ``duration`` (s) override the task's; ``shape``, ``size``,
+    ``friction`` and ``com_offset`` the scene's object (None: ``SceneConfig``'s default)."""
     if isinstance(sensor, str):
         presets = {"ideal": TactileSensorConfig, "realistic": TactileSensorConfig.realistic}
         if sensor not in presets:
@@ -237,5 +246,5 @@ def make_env(
         raise ValueError(f"mass must be a positive number of kg, got {mass!r}")
     return ShadowHandGraspEnv(
         mass=mass, motion=motion, size=size, friction=friction, sensor=sensor, seed=seed,
-        task=task, **kwargs,
+        task=task, shape=shape, com_offset=com_offset, **kwargs,
     )  # fmt: skip

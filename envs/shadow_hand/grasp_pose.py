@@ -45,7 +45,7 @@ _SEED = {
 
 def solve_grasp_targets(
     model: mujoco.MjModel,
-    size: tuple[float, float, float],
+    size: tuple[float, ...],
     spacing: float = 0.025,
     finger_height: float = 0.006,
     thumb_height: float = 0.0,
@@ -53,7 +53,9 @@ def solve_grasp_targets(
     orientation_weight: float = 0.005,
     iterations: int = 300,
 ) -> tuple[GraspTargets, float]:
-    """Solve the nominal grasp for a cuboid of full extents ``size`` centred at the origin.
+    """Solve the nominal grasp for an object centred at the origin whose gripped faces are
+    ``size[0]`` apart along the squeeze axis (a cuboid's full extents, or any sequence whose first
+    entry is the grip width, m; the other entries are not used).
 
     Returns:
         The targets (mount frame) and the largest pad position error of the IK, m.

@@ -5,7 +5,11 @@ the installed assets; nothing is copied into this repository). The scene is buil
 
 * the Shadow Hand, palm down, wrist locked, mounted on a 6-DoF base (slides x, y, z then hinges
   x, y, z pivoting about the wrist) that performs the nominal motions;
-* a free rigid cuboid held below the palm by the thumb against the first and middle fingertips;
+* a free rigid object held below the palm by the thumb against the first and middle fingertips
+  (``SceneConfig.shape``, see ``OBJECT_SHAPES``): the cuboid ``box``; a ``prism`` of trapezoidal
+  cross-section gripped on its two sloped faces; a ``hammer`` held by its handle, its heavy head
+  hanging below the grasp. Each has an explicit mass and inertia about its centre of mass
+  (``com_offset``, or the shape's own);
 * a MuJoCo ``contact`` sensor per fingertip (net force on the object and force-weighted contact
   point, world frame).
 
@@ -42,12 +46,15 @@ import numpy as np
 
 __all__ = [
     "BASE_JOINTS",
+    "DEFAULT_SIZE",
     "FINGERS",
     "GRASP_FINGERS",
+    "OBJECT_SHAPES",
     "SceneConfig",
     "asset_dir",
     "build_scene_xml",
     "mount_rotation",
+    "object_inertial",
     "wrist_pivot",
 ]
 
@@ -67,6 +74,33 @@ SQUEEZE_AXIS_IN_MOUNT = np.array([-0.65, 0.07, 0.76])
 # origin at reset.
 GRASP_CENTRE_IN_MOUNT = np.array([0.033, -0.075, 0.378])
 _WRIST_IN_MOUNT = np.array([0.0, 0.01, 0.256])  # robot0:wrist origin in the mount frame, m
+
+# The objects. Their frame is the world frame at reset with its origin at the grasp centre (x the
+# squeeze axis, y the finger row, z up); ``size`` per shape, m:
+#   box:    [x, y, z] full extents, centred on the grasp;
+#   prism:  [bottom width x, length y, height z, top width x]: a trapezoid in the x-z plane
+#           extruded along the finger row, mid-height at the grasp. Wider at the bottom, as it
+#           stands on a table to be picked from above: the fingers press on its sloped faces, so
+#           the squeeze itself pushes it down (each normal force has a share sin(slope) along -z)
+#           and friction must carry that as well as the weight: the grasp needs mu > tan(slope);
+#   hammer: [handle x, handle y, handle length z, head length y, head side]: a handle gripped
+#           HAMMER_GRIP_BELOW_TOP below its top end, hanging down, with a square head across its
+#           lower end (along the finger row). HAMMER_HEAD_FRACTION of the mass is in the head, so
+#           the centre of mass sits in the handle's axis well below the grasp (7.8 cm by default):
+#           the squeeze carries no static torque, but every horizontal acceleration or tilt of the
+#           hand swings the head.
+OBJECT_SHAPES: tuple[str, ...] = ("box", "prism", "hammer")
+DEFAULT_SIZE: dict[str, tuple[float, ...]] = {
+    "box": (0.04, 0.07, 0.025),
+    # 320 g trapezoidal prism of the paper's hardware experiments; its mid-height width is the
+    # box's 4 cm, its faces slope 15 deg (tan = 0.267)
+    "prism": (0.048, 0.07, 0.03, 0.032),
+    # 350 g hammer: 2.4 x 3.6 cm handle (the fingers at +-1.25 cm along y stay on its face),
+    # 12 cm long, 10 cm head of 2.6 cm side
+    "hammer": (0.024, 0.036, 0.12, 0.10, 0.026),
+}
+HAMMER_GRIP_BELOW_TOP = 0.015  # m, grasp centre below the handle's top end
+HAMMER_HEAD_FRACTION = 0.7  # share of the mass in the head (a steel head on a wooden handle)
 
 
 def asset_dir() -> str:
@@ -95,7 +129,8 @@ class SceneConfig:
 
     Args:
         mass: object mass, kg (> 0).
-        size: object full extents (x = squeeze axis, y = finger row, z = height), m.
+        size: object extents per ``shape`` (see ``DEFAULT_SIZE``; box: full extents, x = squeeze
+            axis, y = finger row, z = height), m; None: the shape's default.
         friction: sliding friction coefficient of object and fingertips (MuJoCo uses the max).
         timestep: physics time step, s.
         finger_kp: position-servo stiffness of the finger and thumb joints, Nm/rad.
@@ -104,12 +139,16 @@ class SceneConfig:
         contact_solref: ``solref`` (time constant, damping ratio) of fingertip and object contacts.
         noslip_iterations: MuJoCo noslip solver iterations (removes residual creep).
         impratio: ratio of frictional to normal constraint impedance.
-        object_offset: object centre relative to the nominal grasp centre at reset, m (hand frame
-            aligned with the world at reset).
+        object_offset: object frame origin relative to the nominal grasp centre at reset, m (hand
+            frame aligned with the world at reset).
+        shape: ``box``, ``prism`` or ``hammer`` (``OBJECT_SHAPES``).
+        com_offset: centre of mass in the object frame, m; None: the shape's own (its centroid,
+            for the hammer in its head). Moving it moves the shape's mass distribution rigidly
+            (as a hidden ballast would): the inertia about the centre of mass is the shape's.
     """
 
     mass: float = 0.5
-    size: tuple[float, float, float] = (0.04, 0.07, 0.025)
+    size: tuple[float, ...] | None = None
     friction: float = 1.0
     timestep: float = 0.002
     finger_kp: float = 20.0
@@ -119,12 +158,36 @@ class SceneConfig:
     noslip_iterations: int = 5
     impratio: float = 10.0
     object_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    shape: str = "box"
+    com_offset: tuple[float, float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.shape not in OBJECT_SHAPES:
+            raise ValueError(f"scene.shape must be one of {OBJECT_SHAPES}, got {self.shape!r}")
+        if self.size is None:
+            object.__setattr__(self, "size", DEFAULT_SIZE[self.shape])
+        object.__setattr__(self, "size", tuple(float(v) for v in self.size))
         if not self.mass > 0:
             raise ValueError(f"scene.mass must be > 0 kg, got {self.mass}")
-        if len(self.size) != 3 or not all(s > 0 for s in self.size):
-            raise ValueError(f"scene.size must be 3 positive extents in m, got {self.size}")
+        n = len(DEFAULT_SIZE[self.shape])
+        if len(self.size) != n or not all(s > 0 for s in self.size):
+            raise ValueError(
+                f"scene.size of a {self.shape} must be {n} positive extents in m (see "
+                f"DEFAULT_SIZE), got {self.size}"
+            )
+        if self.shape == "hammer" and not (
+            self.size[3] >= self.size[1] and self.size[4] < self.size[2]
+        ):
+            raise ValueError(
+                f"scene.size of a hammer: head length y >= handle y and head side < handle "
+                f"length, got {self.size}"
+            )
+        if self.com_offset is not None:
+            object.__setattr__(self, "com_offset", tuple(float(v) for v in self.com_offset))
+            if len(self.com_offset) != 3 or not all(np.isfinite(self.com_offset)):
+                raise ValueError(
+                    f"scene.com_offset must be 3 finite numbers in m, got {self.com_offset}"
+                )
         if not self.friction > 0:
             raise ValueError(f"scene.friction must be > 0, got {self.friction}")
         if not 0 < self.timestep <= 0.005:
@@ -135,6 +198,13 @@ class SceneConfig:
                 f"({2 * self.timestep} s), where MuJoCo silently clamps it: raise it or lower "
                 "scene.timestep"
             )
+
+    @property
+    def grip_width(self) -> float:
+        """Object width between the thumb and finger pads along the squeeze axis, m."""
+        if self.shape == "prism":
+            return 0.5 * (self.size[0] + self.size[3])  # at mid-height, where the pads sit
+        return self.size[0]
 
 
 def mount_rotation() -> np.ndarray:
@@ -262,12 +332,21 @@ def build_scene_xml(cfg: SceneConfig) -> str:
         ET.SubElement(actuator, "motor", name=f"A_{name}", joint=name, ctrllimited="false",
                       gear="1")  # fmt: skip
 
-    half = np.asarray(cfg.size) / 2
     obj = ET.SubElement(worldbody, "body", name="object", pos=_fmt(cfg.object_offset))
     ET.SubElement(obj, "freejoint", name="object_free")
-    ET.SubElement(obj, "geom", name="object", type="box", size=_fmt(half), mass=f"{cfg.mass:g}",
-                  friction=friction, condim="4", solref=solref, solimp="0.95 0.99 0.001",
-                  contype="1", conaffinity="1", rgba="0.85 0.45 0.2 1")  # fmt: skip
+    contact = dict(friction=friction, condim="4", solref=solref, solimp="0.95 0.99 0.001",
+                   contype="1", conaffinity="1")  # fmt: skip
+    if cfg.shape == "box" and cfg.com_offset is None:
+        # the cuboid of earlier versions, attribute for attribute (the same MJCF text): MuJoCo
+        # derives its inertia from the geom's mass
+        half = np.asarray(cfg.size) / 2
+        ET.SubElement(obj, "geom", name="object", type="box", size=_fmt(half),
+                      mass=f"{cfg.mass:g}", **contact, rgba="0.85 0.45 0.2 1")  # fmt: skip
+    else:
+        com, inertia = object_inertial(cfg)
+        ET.SubElement(obj, "inertial", pos=_fmt(com), mass=f"{cfg.mass:.9g}",
+                      diaginertia=_fmt(inertia))  # fmt: skip
+        _object_geoms(root, obj, cfg, contact)
     ET.SubElement(obj, "site", name="object_centre", pos="0 0 0", size="0.003")
 
     sensor = root.find("sensor")
@@ -275,3 +354,81 @@ def build_scene_xml(cfg: SceneConfig) -> str:
         ET.SubElement(sensor, "contact", name=f"tip_{f}", body1=f"robot0:{f}distal",
                       body2="object", data="found force pos", reduce="netforce")  # fmt: skip
     return ET.tostring(root, encoding="unicode")
+
+
+def _prism_width(size: tuple[float, ...], z):
+    """Width along x of the prism at height ``z`` (object frame, m)."""
+    b, _, h, a = size
+    return b + (a - b) * (np.asarray(z) / h + 0.5)
+
+
+def _box_inertia(mass: float, x: float, y: float, z: float) -> np.ndarray:
+    return mass / 12 * np.array([y * y + z * z, x * x + z * z, x * x + y * y])
+
+
+def object_inertial(cfg: SceneConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Centre of mass (object frame, m) and principal moments about it (kg m^2, along the object
+    axes: every shape is symmetric about the x-z and y-z planes through the grasp).
+
+    The centre of mass is ``cfg.com_offset`` when set, else the shape's own; the moments are the
+    shape's about its own centre of mass in either case (see ``SceneConfig.com_offset``).
+    """
+    m, size = cfg.mass, cfg.size
+    if cfg.shape == "box":
+        com, inertia = np.zeros(3), _box_inertia(m, *size)
+    elif cfg.shape == "prism":
+        b, length, h, a = size
+        # exact for the polynomial integrands (degree <= 3 in z)
+        nodes, weights = np.polynomial.legendre.leggauss(4)
+        z, wq = nodes * h / 2, weights * h / 2
+        w = _prism_width(size, z)
+        area = float(wq @ w)
+        density = m / (area * length)
+        zc = float(wq @ (w * z)) / area
+        sxx = density * length * float(wq @ (w**3 / 12))  # integral of x^2 dm
+        syy = density * length**3 / 12 * area  # of y^2 dm
+        szz = density * length * float(wq @ (w * (z - zc) ** 2))  # of (z - zc)^2 dm
+        com = np.array([0.0, 0.0, zc])
+        inertia = np.array([syy + szz, sxx + szz, sxx + syy])
+    else:  # hammer
+        hx, hy, hl, head_y, side = size
+        m_head = HAMMER_HEAD_FRACTION * m
+        m_handle = m - m_head
+        z_handle = HAMMER_GRIP_BELOW_TOP - hl / 2
+        z_head = HAMMER_GRIP_BELOW_TOP - hl + side / 2  # flush with the handle's lower end
+        zc = (m_handle * z_handle + m_head * z_head) / m
+        inertia = _box_inertia(m_handle, hx, hy, hl) + _box_inertia(m_head, side, head_y, side)
+        # parallel axes: both parts sit on the z axis, offset along z from the centre of mass
+        shift = m_handle * (z_handle - zc) ** 2 + m_head * (z_head - zc) ** 2
+        inertia = inertia + np.array([shift, shift, 0.0])
+        com = np.array([0.0, 0.0, zc])
+    if cfg.com_offset is not None:
+        com = np.asarray(cfg.com_offset, dtype=float)
+    return com, inertia
+
+
+def _object_geoms(root: ET.Element, body: ET.Element, cfg: SceneConfig, contact: dict) -> None:
+    """The object's collision geoms (mass and inertia come from the body's ``inertial``)."""
+    colour = "0.85 0.45 0.2 1"
+    if cfg.shape == "box":
+        ET.SubElement(body, "geom", name="object", type="box", size=_fmt(np.asarray(cfg.size) / 2),
+                      rgba=colour, **contact)  # fmt: skip
+    elif cfg.shape == "prism":
+        b, length, h, a = cfg.size
+        corners = [(sx, sy) for sx in (-1, 1) for sy in (-1, 1)]
+        verts = [(sx * w / 2, sy * length / 2, z) for z, w in ((-h / 2, b), (h / 2, a))
+                 for sx, sy in corners]  # fmt: skip
+        # an inline convex mesh: MuJoCo collides with its convex hull, the prism itself
+        ET.SubElement(root.find("asset"), "mesh", name="object_prism",
+                      vertex=" ".join(_fmt(v) for v in verts))  # fmt: skip
+        ET.SubElement(body, "geom", name="object", type="mesh", mesh="object_prism",
+                      rgba=colour, **contact)  # fmt: skip
+    else:  # hammer: the gripped handle is "object"; the head hangs below
+        hx, hy, hl, head_y, side = cfg.size
+        top = HAMMER_GRIP_BELOW_TOP
+        ET.SubElement(body, "geom", name="object", type="box", size=_fmt((hx / 2, hy / 2, hl / 2)),
+                      pos=_fmt((0, 0, top - hl / 2)), rgba="0.7 0.5 0.3 1", **contact)  # fmt: skip
+        ET.SubElement(body, "geom", name="object_head", type="box",
+                      size=_fmt((side / 2, head_y / 2, side / 2)),
+                      pos=_fmt((0, 0, top - hl + side / 2)), rgba="0.4 0.4 0.45 1",
+                      **contact)  # fmt: skip

@@ -107,7 +107,8 @@ class GraspTask(base.Task):
         self.scene = scene
         self.cfg = task or TaskConfig()
         self.controller_cfg = controller or ControllerConfig()
-        self.targets: GraspTargets = solve_grasp_targets(physics.model.ptr, scene.size)[0]
+        # the pads sit on the faces the grasp squeezes: only the width between them matters
+        self.targets: GraspTargets = solve_grasp_targets(physics.model.ptr, (scene.grip_width,))[0]
         self.fingers = FingerForceController(physics, self.targets, self.controller_cfg)
         self.base = BaseDriver(physics, wrist_pivot(), self.controller_cfg.base_bandwidth)
         dt = physics.model.opt.timestep
