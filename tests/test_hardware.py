@@ -210,7 +210,7 @@ def test_retries_get_the_same_reply_and_old_seqs_are_refused():
         again = client.command(0, np.zeros(6), grasp_force=5.0)
         assert server.stats["steps"] == steps_done
         assert np.array_equal(again["force"], first["force"]) and again["seq"] == first["seq"]
-        client._seq -= 5
+        client._seq -= 2  # a lower, still valid (non-negative) seq
         with pytest.raises(HardwareError, match="not above") as info:
             client.command(1, np.zeros(6), grasp_force=5.0)
         assert info.value.code == ErrorCode.OUT_OF_ORDER
@@ -257,8 +257,12 @@ def test_fuzzed_malformed_messages_never_stop_the_server(tmp_path):
         env.close()
         assert server.stats["requests"] >= n
     header, records = recording_of(tmp_path)
-    replies = [r["message"]["type"] for r in records if r["dir"] == "out"]
-    assert replies.count("error") == n  # the recording holds every reply, intact
+    # a peer without a session leaves a few small records and a count, never its bytes
+    from envs.hardware.recording import MAX_FOREIGN_RECORDS
+
+    foreign = [r for r in records if r["dir"] == "in" and "error" in r]
+    assert len(foreign) == MAX_FOREIGN_RECORDS and all("msg" not in r for r in foreign)
+    assert records[-1]["dir"] == "summary" and records[-1]["foreign_messages"] == n
 
 
 def test_server_killed_mid_trial_gives_a_clear_error_then_reconnects(tmp_path):
@@ -353,7 +357,9 @@ def test_replay_server_plays_a_recorded_session_back(tmp_path):
         env.close()
     (path,) = (tmp_path / "rec").glob("*.msgpack")
     _, records = read_recording(path)
-    assert [len(e) for e in episodes(records)] == [9]
+    # reset + 8 steps, and the safe-state period the bye mid-episode drove the hand into
+    (episode,) = list(episodes(records))
+    assert len(episode) == 10 and episode[-1]["status"]["internal"] == "bye"
     with serving(ReplayBackend(path)) as server:
         env = HardwareHandEnv(server.endpoint, hand="shadow", mass=0.5)
         played = steps(env, 8)

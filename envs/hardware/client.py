@@ -9,13 +9,14 @@ answers from its cache if it had already acted on it. After ``retries`` retries 
 
 from __future__ import annotations
 
+import os
 import time
 import uuid
 
 import numpy as np
 import zmq
 
-from envs.hardware.protocol import ErrorCode, ProtocolError, decode, encode
+from envs.hardware.protocol import TOKEN_ENV, ErrorCode, ProtocolError, decode, encode
 from torchrl_energy.loop import EnvFault
 
 __all__ = ["HardwareClient", "HardwareConnectionError", "HardwareError", "SessionLost"]
@@ -53,6 +54,11 @@ class HardwareClient:
         timeout: seconds to wait for a reply to ``command`` (and ``hello``).
         reset_timeout: seconds to wait for a ``reset`` (a real hand may need an operator).
         retries: resends after a timeout before giving up.
+        token: the server's owner token (sent in ``hello``); ``None`` reads
+            ``$TORCHRL_ENERGY_HAND_TOKEN``, if set. Never shown in ``repr`` or errors.
+        takeover: ``hello`` with ``takeover``: replace a session another client still owns
+            (the server puts the hand in its safe state first). Off by default: a busy hand is
+            refused with ``busy``.
     """
 
     def __init__(
@@ -62,8 +68,12 @@ class HardwareClient:
         reset_timeout: float = 30.0,
         retries: int = 2,
         name: str = "torchrl-energy",
+        token: str | None = None,
+        takeover: bool = False,
     ):
         self.address = address
+        self._token = token if token is not None else (os.environ.get(TOKEN_ENV) or None)
+        self.takeover = bool(takeover)
         self.timeout = timeout
         self.reset_timeout = reset_timeout
         self.retries = retries
@@ -128,7 +138,12 @@ class HardwareClient:
     def connect(self) -> dict:
         """``hello``: open a session; returns the server's ``welcome``."""
         self._seq = 0
-        self.welcome = self.request({"type": "hello", "client": self.name})
+        hello = {"type": "hello", "client": self.name}
+        if self._token is not None:
+            hello["token"] = self._token
+        if self.takeover:
+            hello["takeover"] = True
+        self.welcome = self.request(hello)
         return self.welcome
 
     def reset(self, seed: int | None = None) -> dict:

@@ -253,9 +253,7 @@ class HardwareHandEnv(EnvBase):
 class SimServerProcess:
     """A sim hand server in a child process on a free loopback port (``endpoint``)."""
 
-    def __init__(
-        self, args: list[str], startup_timeout: float = 120.0, token: str | None = None
-    ):
+    def __init__(self, args: list[str], startup_timeout: float = 120.0, token: str | None = None):
         cmd = [sys.executable, "-m", "torchrl_energy.cli", "serve", "sim",
                "--address", "tcp://127.0.0.1:*", *args]  # fmt: skip
         env = dict(os.environ, MUJOCO_GL=os.environ.get("MUJOCO_GL", "disable"))

@@ -19,7 +19,9 @@ import numpy as np
 
 __all__ = [
     "MAX_MESSAGE_BYTES",
+    "MAX_STRING",
     "PROTOCOL_VERSION",
+    "TOKEN_ENV",
     "ErrorCode",
     "ProtocolError",
     "decode",
@@ -30,6 +32,12 @@ __all__ = [
 PROTOCOL_VERSION = 1
 # an observation window of a 5-finger hand at 1 kHz is ~60 KiB; anything above this is refused
 MAX_MESSAGE_BYTES = 1 << 20
+# every string field of every message, error replies included, is at most this many characters
+MAX_STRING = 256
+# the environment variable both sides read the owner token from (PROTOCOL.md, "Authentication")
+TOKEN_ENV = "TORCHRL_ENERGY_HAND_TOKEN"
+MAX_SEED = 2**32 - 1  # seeds are uint32 (numpy's and MuJoCo's seeding accept no more)
+_MAX_SEQ = 2**62  # seq and step: non-negative ints below this
 _DTYPES = {"f8": np.float64, "f4": np.float32, "i8": np.int64, "i4": np.int32, "b1": np.bool_}
 _MAX_DIMS = 4
 _MAX_ELEMENTS = 1 << 17
@@ -43,6 +51,8 @@ class ErrorCode:
     VERSION = "version"  # wrong protocol version
     UNKNOWN_TYPE = "unknown_type"
     NO_SESSION = "no_session"  # no hello yet, or another client took the hand over
+    UNAUTHORIZED = "unauthorized"  # hello without the server's token, or with a wrong one
+    BUSY = "busy"  # another client owns the hand: wait, or hello with takeover (see PROTOCOL.md)
     NOT_RUNNING = "not_running"  # command before reset, or after the episode ended
     OUT_OF_ORDER = "out_of_order"  # seq not above the last one
     LATE = "late"  # past its deadline (real-time servers): not applied
@@ -100,19 +110,37 @@ def encode(msg: dict) -> bytes:
     return msgpack.packb({"v": PROTOCOL_VERSION, **msg}, default=_pack_default, use_bin_type=True)
 
 
+def bounded(text: str, limit: int = MAX_STRING) -> str:
+    """``text`` cut to at most ``limit`` characters (an ellipsis marks the cut): a reply must
+    never quote a peer's input beyond the protocol's own string limit."""
+    text = str(text)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _quote(value: Any, limit: int = 40) -> str:
+    """A short ``repr`` of a peer's value for an error message (never the whole of it)."""
+    return bounded(repr(value), limit)
+
+
 def error_message(code: str, message: str, ref: int | None = None) -> dict:
-    return {"type": "error", "code": code, "message": message, "ref": ref}
+    """An ``error`` reply; ``message`` is truncated to :data:`MAX_STRING` characters and ``ref``
+    dropped unless it is a valid ``seq``, so the reply always decodes on the other side."""
+    if not (type(ref) is int and 0 <= ref < _MAX_SEQ):
+        ref = None
+    return {"type": "error", "code": bounded(code, 32), "message": bounded(message), "ref": ref}
 
 
 # --- schemas: field -> kind; kinds: int, float, str, bool, map, list, any, ("array", dims) ---
 # dims: a tuple of sizes (None = any); arrays must be finite unless the field allows NaN
 _SCHEMAS: dict[str, dict[str, Any]] = {
     # client -> server
-    "hello": {"client": "str"},
-    "reset": {"seq": "int", "seed": "int?"},
+    # token: the server's shared secret (required when it has one); takeover: replace a
+    # session another client still owns, through the safe state (PROTOCOL.md, "Sessions")
+    "hello": {"client": "str", "token": "str?", "takeover": "bool?"},
+    "reset": {"seq": "count", "seed": "seed?"},
     "command": {
-        "seq": "int",
-        "step": "int",
+        "seq": "count",
+        "step": "count",
         "deadline": "float?",
         "velocity": ("array", (6,)),
         "grasp_force": "float?",
@@ -181,18 +209,32 @@ def _check_field(msg: dict, name: str, kind, mtype: str) -> Any:
                 f"{mtype}: field {name!r} has {int((~np.isfinite(arr)).sum())} non-finite entries",
             )
         return arr
+    # exact types: msgpack gives bool for true/false and float for 1.0, and neither is an int
+    # here (True == 1 in Python, so isinstance alone would let them pass)
     checks = {
-        "int": lambda v: isinstance(v, int) and not isinstance(v, bool) and abs(v) < 2**62,
-        "float": lambda v: isinstance(v, int | float) and not isinstance(v, bool)
-        and math.isfinite(v),
-        "str": lambda v: isinstance(v, str) and len(v) <= 256,
-        "bool": lambda v: isinstance(v, bool),
-        "map": lambda v: isinstance(v, dict),
-        "list": lambda v: isinstance(v, list),
+        "int": lambda v: type(v) is int and abs(v) < _MAX_SEQ,
+        "count": lambda v: type(v) is int and 0 <= v < _MAX_SEQ,
+        "seed": lambda v: type(v) is int and 0 <= v <= MAX_SEED,
+        "float": lambda v: type(v) in (int, float) and math.isfinite(v),
+        "str": lambda v: type(v) is str and len(v) <= MAX_STRING,
+        "bool": lambda v: type(v) is bool,
+        "map": lambda v: type(v) is dict,
+        "list": lambda v: type(v) is list,
     }  # fmt: skip
     if not checks[base](value):
+        want = {
+            "int": "an integer",
+            "count": f"an integer in [0, {_MAX_SEQ})",
+            "seed": f"an integer in [0, {MAX_SEED}] (uint32)",
+            "float": "a finite number",
+            "str": f"a string of at most {MAX_STRING} characters",
+            "bool": "true or false",
+            "map": "a map",
+            "list": "a list",
+        }[base]
         raise ProtocolError(
-            ErrorCode.MALFORMED, f"{mtype}: field {name!r} must be a finite {base}, got {value!r}"
+            ErrorCode.MALFORMED,
+            f"{mtype}: field {name!r} must be {want}, got {type(value).__name__} {_quote(value)}",
         )
     return float(value) if base == "float" else value
 
@@ -228,15 +270,16 @@ def decode(data: bytes, expect: tuple[str, ...] | None = None) -> dict:
     if not isinstance(msg, dict):
         raise ProtocolError(ErrorCode.MALFORMED, "message is not a map")
     version = msg.get("v")
-    if version != PROTOCOL_VERSION:
+    # exactly the int 1: True and 1.0 compare equal to 1 in Python but are other types
+    if type(version) is not int or version != PROTOCOL_VERSION:
         raise ProtocolError(
             ErrorCode.VERSION,
-            f"protocol version {version!r}, this side speaks {PROTOCOL_VERSION}: update the "
-            "older of client and server",
+            f"protocol version {type(version).__name__} {_quote(version)}, this side speaks "
+            f"{PROTOCOL_VERSION} (an integer): update the older of client and server",
         )
     mtype = msg.get("type")
-    if not isinstance(mtype, str) or mtype not in _SCHEMAS:
-        raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unknown message type {mtype!r}")
+    if type(mtype) is not str or mtype not in _SCHEMAS:
+        raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unknown message type {_quote(mtype)}")
     if expect is not None and mtype not in expect:
         raise ProtocolError(
             ErrorCode.UNKNOWN_TYPE, f"message type {mtype!r} not accepted here (want {expect})"
@@ -250,7 +293,9 @@ def decode(data: bytes, expect: tuple[str, ...] | None = None) -> dict:
             except ProtocolError:
                 raise
             except Exception as e:  # noqa: BLE001
-                raise ProtocolError(ErrorCode.MALFORMED, f"field {name!r}: {e}") from None
+                raise ProtocolError(
+                    ErrorCode.MALFORMED, f"field {name!r}: {type(e).__name__}"
+                ) from None
         out[name] = value
     if mtype == "command":
         if (out["grasp_force"] is None) == (out["finger_forces"] is None):
