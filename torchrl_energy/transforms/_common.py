@@ -6,7 +6,23 @@ import torch
 from tensordict import TensorDictBase
 from tensordict.utils import NestedKey
 
-__all__ = ["episode_starts", "key", "require", "segment_cumsum", "start_index", "time_last"]
+__all__ = [
+    "MissingKeyError",
+    "episode_starts",
+    "key",
+    "require",
+    "segment_cumsum",
+    "start_index",
+    "time_last",
+]
+
+
+class MissingKeyError(KeyError):
+    """A KeyError whose message prints as written (``KeyError`` shows the repr of its message,
+    escaping every quote of the key names in it)."""
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
 
 
 def key(prefix: NestedKey, *names: str) -> tuple[str, ...]:
@@ -24,7 +40,7 @@ def require(td: TensorDictBase, name: NestedKey, owner: str, shape: str = "") ->
     value = td.get(name, None)
     if value is None:
         what = f" {shape}" if shape else ""
-        raise KeyError(
+        raise MissingKeyError(
             f"{owner} needs the key {name!r}{what}, which this tensordict lacks "
             f"(batch_size {list(td.batch_size)}; it has {sorted(map(str, td.keys(True, True)))})"
         )
