@@ -26,7 +26,7 @@ test: setup
 # The main job on the embedded default: learn grasp-force control from scratch in simulation
 # (0.9 kg cuboid, Z-lift, tactile energy + Fourier model + pMPC), a few minutes on one core.
 demo: setup
-	$(VENV)/bin/torchrl-energy train run_name=demo loop.trials=8
+	$(VENV)/bin/torchrl-energy train run_name=demo loop.trials=10 loop.success_trials=0
 
 lint: setup
 	$(VENV)/bin/ruff check --fix .

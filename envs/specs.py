@@ -33,8 +33,13 @@ def grasp_env_specs(
     max_angular_velocity: float,
     max_grasp_force: float,
     dtype: torch.dtype,
+    privileged: tuple[str, ...] | None = None,
 ) -> dict:
-    """``action_spec``, ``observation_spec``, ``reward_spec`` and ``done_spec`` of a grasp env."""
+    """``action_spec``, ``observation_spec``, ``reward_spec`` and ``done_spec`` of a grasp env.
+
+    ``privileged``: the ground-truth keys the env emits (default: all of
+    :data:`PRIVILEGED_SHAPES`), each with ``grasp_duration``; empty: no ``"privileged"`` entry.
+    """
     w, f, dt = window, fingers, dtype
 
     def real(*shape):
@@ -43,8 +48,13 @@ def grasp_env_specs(
     v, om = max_linear_velocity, max_angular_velocity
     lo = torch.tensor([-v] * 3 + [-om] * 3 + [0.0], dtype=dt)
     hi = torch.tensor([v] * 3 + [om] * 3 + [max_grasp_force], dtype=dt)
-    privileged = {k: real(*shape(w, f)) for k, shape in PRIVILEGED_SHAPES.items()}
-    privileged["grasp_duration"] = real(1)
+    keys = tuple(PRIVILEGED_SHAPES) if privileged is None else tuple(privileged)
+    unknown = sorted(set(keys) - set(PRIVILEGED_SHAPES))
+    if unknown:
+        raise ValueError(f"unknown privileged keys {unknown}; known: {sorted(PRIVILEGED_SHAPES)}")
+    truth = {k: real(*PRIVILEGED_SHAPES[k](w, f)) for k in keys}
+    if truth:
+        truth["grasp_duration"] = real(1)
 
     def flag():
         return Binary(n=1, shape=(1,), dtype=torch.bool)
@@ -59,7 +69,7 @@ def grasp_env_specs(
                 time=real(w),
             ),
             proprio=Composite(qpos=real(joints)),
-            privileged=Composite(**privileged),
+            **({"privileged": Composite(**truth)} if truth else {}),
         ),
         "reward_spec": real(1),
         "done_spec": Composite(done=flag(), terminated=flag(), truncated=flag()),

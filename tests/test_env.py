@@ -184,11 +184,22 @@ def test_action_nan_is_rejected_and_out_of_bounds_is_clipped():
     td["action"] = torch.tensor([0, 0, 0, 0, 0, 0, float("nan")])
     with pytest.raises(ValueError, match="action"):
         env.step(td)
-    td = env.reset()
-    td["action"] = torch.tensor([0, 0, 0, 0, 0, 0, 1e6])
-    out = env.step(td)["next"]
-    normal = out["tactile", "force"][-1].norm(dim=-1).max().item()
-    assert normal < 3 * env.action_spec.space.high[6].item()
+    # a command far out of bounds is the command at its bounds: the same physics, bit for bit
+    high = env.action_spec.space.high
+    sign = torch.tensor([1.0, -1.0, 1.0, 1.0, -1.0, 1.0, 1.0])
+    far = sign * torch.tensor([9.0, 9.0, 9.0, 99.0, 99.0, 99.0, 1e6])
+    at_bound = sign * high
+    below = at_bound.clone()
+    below[6] -= 5.0  # an in-bounds force gives other forces: the comparison can tell
+    outs = []
+    for action in (far, at_bound, below):
+        env.set_seed(3)
+        td = env.reset()
+        td["action"] = action.to(high.dtype)
+        outs.append(env.step(td)["next"])
+    for key in (("tactile", "force"), ("tactile", "position"), ("proprio", "qpos")):
+        assert torch.equal(outs[0][key], outs[1][key]), key
+    assert not torch.equal(outs[1]["tactile", "force"], outs[2]["tactile", "force"])
 
 
 def test_collector_one_trajectory_per_batch_into_a_replay_buffer():

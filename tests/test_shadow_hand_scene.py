@@ -60,8 +60,9 @@ def test_realized_squeeze_tracks_the_commanded_grasp_force(grasp_force):
     env = make_environment(SceneConfig(mass=0.5), TaskConfig(duration=3.0), seed=0)
     result = run_fixed_force_trial(env, None, grasp_force)
     assert result.held
-    # mean over fingertips of the realized normal force (second half of a static hold)
-    assert abs(result.mean_normal.mean() - grasp_force) <= 0.15 * grasp_force
+    # mean over fingertips and over the trial of the realized normal force (a static hold)
+    # measured: within 1.1% at 3-10 N (docs/RESULTS.md); 2% leaves room for solver round-off
+    assert abs(result.mean_normal.mean() - grasp_force) <= 0.02 * grasp_force
 
 
 def test_high_force_holds_for_25_s_with_little_slip():
@@ -105,3 +106,23 @@ def test_bad_scene_parameters_name_the_field():
         SceneConfig(mass=-0.5)
     with pytest.raises(ValueError, match="task.sensor_rate"):
         TaskConfig(sensor_rate=15.0)
+
+
+@pytest.mark.parametrize(
+    "shape, mass, friction",
+    [("box", 0.9, 1.0), ("prism", 0.32, 1.0), ("hammer", 0.35, 1.0), ("box", 0.9, 0.5)],
+)
+def test_every_object_is_acquired_and_held_by_a_fixed_8_n_grip_through_a_z_lift(
+    shape, mass, friction
+):
+    env = make_environment(
+        SceneConfig(shape=shape, mass=mass, friction=friction), TaskConfig(duration=3.0), seed=0
+    )
+    env.reset()
+    contact, force, _ = env.physics.tip_contacts()
+    assert contact.all(), "thumb and both fingers touch the object after acquisition"
+    # held at rest by the fingertips: their forces carry the weight (5%: the settling swing)
+    np.testing.assert_allclose(force.sum(0)[2], mass * 9.81, rtol=0.05)
+    result = run_fixed_force_trial(env, NominalMotion("z_lift"), 8.0)
+    assert result.held and result.grasp_duration == pytest.approx(3.0)
+    assert result.max_slip < 3.0

@@ -2,8 +2,9 @@
 
 ``RunRecorder`` writes one ``.rrd`` per run. Timeline ``interaction`` (s of simulated or real
 interaction across trials): per control step the grasp force F*, the mass estimate m~ (valid steps)
-and the running reference, the sums of applied and retained power, the slip; in 3D the fingertip
-contact points with force arrows and the object pose (a transform with its axes). Timeline
+and the running reference, the sums of applied and retained power; in 3D the fingertip contact
+points with force arrows. Where the env supplies ground truth (a simulator), also the slip and the
+object pose (a transform with its axes); a real hand's recording has neither. Timeline
 ``trial``: the per-trial metrics. Open it with ``rerun recording.rrd``.
 
 ``RerunLogger`` is the same backend behind torchrl's ``Logger`` interface (scalars, histograms,
@@ -19,7 +20,7 @@ import torch
 from tensordict import TensorDictBase
 from torchrl.record.loggers import Logger
 
-__all__ = ["RerunLogger", "RunRecorder", "progress_line"]
+__all__ = ["RerunLogger", "RunRecorder", "progress_line", "summary_text"]
 
 
 def _rr():
@@ -34,9 +35,15 @@ class RunRecorder:
     def __init__(self, path: str | Path, resume: bool = False):
         rr = _rr()
         self.path = Path(path)
+        self.earlier: Path | None = None
         if resume and self.path.exists():
-            # rerun appends nothing to a finished file: keep the old one beside the new
-            self.path.rename(self.path.with_suffix(f".before_resume{self.path.suffix}"))
+            # rerun appends nothing to a finished file: keep each earlier one, numbered in the
+            # order written (recording.1.rrd is the original run, .2 its first resume, ...)
+            n = 1
+            while (old := self.path.with_suffix(f".{n}{self.path.suffix}")).exists():
+                n += 1
+            self.path.rename(old)
+            self.earlier = old
         self.rec = rr.RecordingStream("torchrl-energy")
         self.rec.save(str(self.path))
 
@@ -49,11 +56,15 @@ class RunRecorder:
         ref = nxt["energy", "mass_reference"].squeeze(-1).numpy()
         pa = nxt["energy", "applied_power"].sum(-1).numpy()
         pr = nxt["energy", "retained_power"].sum(-1).numpy()
-        slip = nxt["privileged", "slip"].squeeze(-1).numpy()
         contacts = nxt["tactile", "position"][:, -1].numpy()
         forces = nxt["tactile", "force"][:, -1].numpy()
-        obj = nxt["privileged", "object_position"].numpy()
-        quat = nxt["privileged", "object_orientation"].numpy()  # (w, x, y, z)
+        # ground truth only where the env supplies it (a real hand: none of it)
+        truth = nxt.get("privileged", None)
+        keys = set(truth.keys()) if truth is not None else set()
+        slip = truth["slip"].squeeze(-1).numpy() if "slip" in keys else None
+        pose = {"object_position", "object_orientation"} <= keys
+        obj = truth["object_position"].numpy() if pose else None
+        quat = truth["object_orientation"].numpy() if pose else None  # (w, x, y, z)
         times = t0 + nxt["tactile", "time"][:, -1].numpy()
         for i, t in enumerate(times):
             rec.set_time("interaction", duration=float(t))
@@ -63,9 +74,12 @@ class RunRecorder:
             rec.log("energy/mass_reference_kg", rr.Scalars([float(ref[i])]))
             rec.log("energy/applied_power_J", rr.Scalars([float(pa[i])]))
             rec.log("energy/retained_power_J_per_kg", rr.Scalars([float(pr[i])]))
-            rec.log("truth/slip_mm", rr.Scalars([float(slip[i])]))
+            if slip is not None and np.isfinite(slip[i]):
+                rec.log("truth/slip_mm", rr.Scalars([float(slip[i])]))
             rec.log("scene/contacts", rr.Points3D(contacts[i], radii=0.003))
             rec.log("scene/forces", rr.Arrows3D(origins=contacts[i], vectors=0.005 * forces[i]))
+            if not pose or not np.isfinite(obj[i]).all():
+                continue
             w, x, y, z = (float(v) for v in quat[i])
             rec.log(
                 "scene/object",
@@ -92,12 +106,48 @@ def progress_line(row: dict, cfg) -> str:
     frac = min(1.0, row["grasp_duration"] / cfg.task.duration)
     bar = "#" * int(round(frac * bar_len)) + "." * (bar_len - int(round(frac * bar_len)))
     mass = row["mass_estimate_final"]
+    # truth-only figures appear when the env measured them (a real hand: never)
+    true = f" (true {row['true_mass']:g})" if row.get("true_mass") is not None else ""
+    slip = f"  slip {row['max_slip_mm']:5.1f} mm" if row.get("max_slip_mm") is not None else ""
     return (
         f"trial {row['trial'] + 1:>3}/{cfg.loop.trials} [{bar}] held {row['grasp_duration']:5.1f}"
-        f" s  F* {row['mean_force']:5.2f} N  m~ {mass:5.3f} kg (true {row['true_mass']:g})  slip "
-        f"{row['max_slip_mm']:5.1f} mm  interaction {row['interaction_time']:6.1f} s  "
-        f"({row['policy']}, {row['collect_s'] + row['fit_s']:.1f} s wall)"
+        f" s  F* {row['mean_force']:5.2f} N  m~ {mass:5.3f} kg{true}{slip}  interaction "
+        f"{row['interaction_time']:6.1f} s  ({row['policy']}, "
+        f"{row['collect_s'] + row['fit_s']:.1f} s wall)"
     )
+
+
+def summary_text(metrics: list[dict], target: float) -> str:
+    """The paragraph a run ends with: how long it took to hold the object for the target time,
+    where the force settled against the random trial's, and the mass estimate."""
+    if not metrics:
+        return "no trial ran"
+    held = [r for r in metrics if r["grasp_duration"] >= target - 1e-6]
+    if held:
+        first = (f"the first {target:g} s grasp came after {held[0]['interaction_time']:.1f} s "
+                 f"of interaction (trial {held[0]['trial'] + 1})")  # fmt: skip
+    else:
+        longest = max(r["grasp_duration"] for r in metrics)
+        first = f"no trial held for {target:g} s yet (longest {longest:.1f} s)"
+    random = [r for r in metrics if r["policy"] == "random"]
+    last = metrics[-1]
+    parts = [f"{len(metrics)} trials, {last['interaction_time']:.1f} s of interaction: {first}."]
+    force = (f"The last trial held {last['grasp_duration']:.1f} s at a mean F* of "
+             f"{last['mean_force']:.2f} N")  # fmt: skip
+    if random:
+        r0 = random[0]
+        force += f" (the random trial: {r0['grasp_duration']:.1f} s at {r0['mean_force']:.2f} N)"
+    if held and held[0] is not last:
+        force += f"; at the first full grasp it was {held[0]['mean_force']:.2f} N"
+    parts.append(force + ".")
+    mass = f"Tactile mass estimate m~ {last['mass_estimate_final']:.3f} kg"
+    if last.get("true_mass") is not None:
+        err = last.get("mass_rel_err")
+        mass += f" (true {last['true_mass']:g} kg" + (
+            f", {err:.1%} off)" if err is not None else ")"
+        )
+    parts.append(mass + ".")
+    return " ".join(parts)
 
 
 class RerunLogger(Logger):

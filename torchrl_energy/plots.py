@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import warnings
 from pathlib import Path
 
 __all__ = ["load_metrics", "plot_learning"]
@@ -15,40 +16,60 @@ def load_metrics(run_dir: str | Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def plot_learning(runs: list[list[dict]], path: str | Path, target: float = 25.0, title=""):
-    """Grasp duration, mass estimate and force vs interaction time; one line per run, and the
-    median with the interquartile band when there are several (same trial index)."""
+def plot_learning(
+    runs: list[list[dict]],
+    path: str | Path,
+    target: float = 25.0,
+    title: str = "",
+    labels: list[str] | None = None,
+):
+    """Grasp duration, mass estimate, force and (where ground truth measured it) slip vs
+    interaction time; one line per run (labelled with ``labels``), and with several runs the
+    median and interquartile band per trial index over the runs that reached it."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     import numpy as np
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
-    panels = (
+    panels = [
         ("grasp_duration", "grasp duration (s)"),
-        ("mass_estimate_final", "mass estimate (kg)"),
+        ("mass_estimate_final", "mass estimate m~ (kg)"),
         ("mean_force", "mean grasp force F* (N)"),
-    )
+    ]
+    if any(r.get("max_slip_mm") is not None for rows in runs for r in rows):
+        panels.append(("max_slip_mm", "max slip (mm, ground truth)"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(4.3 * len(panels), 3.8))
+    labels = labels or [None] * len(runs)
     for ax, (key, label) in zip(axes, panels, strict=True):
-        for rows in runs:
+        for rows, name in zip(runs, labels, strict=True):
             t = [r["interaction_time"] for r in rows]
             v = [np.nan if r.get(key) is None else r[key] for r in rows]
-            ax.plot(t, v, "o-", ms=3, alpha=0.35 if len(runs) > 1 else 1.0)
+            ax.plot(t, v, "o-", ms=3, alpha=0.35 if len(runs) > 1 else 1.0, label=name)
         if len(runs) > 1:
-            n = min(len(r) for r in runs)
-            t = np.median([[r[i]["interaction_time"] for i in range(n)] for r in runs], axis=0)
-            v = np.array(
-                [[np.nan if r[i].get(key) is None else r[i][key] for i in range(n)] for r in runs]
-            )
-            q1, med, q3 = np.nanpercentile(v, [25, 50, 75], axis=0)
-            ax.plot(t, med, "k-", lw=2, label="median")
-            ax.fill_between(t, q1, q3, color="k", alpha=0.15, label="IQR")
-            ax.legend()
+            # per trial index over the runs that got that far, so runs stopped early (after
+            # their successes) do not cut the median short
+            n = max(len(r) for r in runs)
+
+            def at(i, field, rows):
+                return np.nan if i >= len(rows) or rows[i].get(field) is None else rows[i][field]
+
+            t = np.array([[at(i, "interaction_time", r) for i in range(n)] for r in runs])
+            v = np.array([[at(i, key, r) for i in range(n)] for r in runs])
+            keep = np.isfinite(v).any(0) & np.isfinite(t).any(0)
+            with warnings.catch_warnings():  # an all-NaN column: a NaN median is right
+                warnings.simplefilter("ignore", RuntimeWarning)
+                tm = np.nanmedian(t[:, keep], axis=0)
+                q1, med, q3 = np.nanpercentile(v[:, keep], [25, 50, 75], axis=0)
+            ax.plot(tm, med, "k-", lw=2, label="median")
+            ax.fill_between(tm, q1, q3, color="k", alpha=0.15, label="IQR")
         if key == "grasp_duration":
-            ax.axhline(target, color="g", ls="--", lw=1)
-        if key == "mass_estimate_final" and runs and runs[0]:
-            ax.axhline(runs[0][0]["true_mass"], color="g", ls="--", lw=1, label="true")
+            ax.axhline(target, color="g", ls="--", lw=1, label="target")
+        true = runs[0][0].get("true_mass") if runs and runs[0] else None
+        if key == "mass_estimate_final" and true is not None:  # absent without ground truth
+            ax.axhline(true, color="g", ls="--", lw=1, label="true mass")
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(fontsize=7)
         ax.set_xlabel("interaction time (s)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
