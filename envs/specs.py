@@ -1,6 +1,6 @@
 """What every grasp env emits: the TorchRL specs and done flags the sim and hardware envs share.
 
-Keys and shapes (``shared/DESIGN.md``): ``("tactile", force | position)`` [W, F, 3],
+Keys and shapes (``docs/ARCHITECTURE.md``): ``("tactile", force | position)`` [W, F, 3],
 ``("tactile", contact)`` [W, F], ``("tactile", time)`` [W], ``("proprio", qpos)`` [J],
 ``("privileged", k)`` for :data:`PRIVILEGED_SHAPES` and ``grasp_duration`` [1]; action u [7].
 """
