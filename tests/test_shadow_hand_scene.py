@@ -119,10 +119,16 @@ def test_every_object_is_acquired_and_held_by_a_fixed_8_n_grip_through_a_z_lift(
         SceneConfig(shape=shape, mass=mass, friction=friction), TaskConfig(duration=3.0), seed=0
     )
     env.reset()
-    contact, force, _ = env.physics.tip_contacts()
+    contact = env.physics.tip_contacts()[0]
     assert contact.all(), "thumb and both fingers touch the object after acquisition"
-    # held at rest by the fingertips: their forces carry the weight (5%: the settling swing)
-    np.testing.assert_allclose(force.sum(0)[2], mass * 9.81, rtol=0.05)
+    # a second still at 8 N: the fingertips alone carry the weight
+    action = np.zeros(7)
+    action[6] = 8.0
+    for _ in range(10):
+        ts = env.step(action)
+    assert not ts.observation["lost"][0]
+    total = env.physics.tip_contacts()[1].sum(0)
+    np.testing.assert_allclose(total, [0.0, 0.0, mass * 9.81], atol=0.05 * mass * 9.81)
     result = run_fixed_force_trial(env, NominalMotion("z_lift"), 8.0)
     assert result.held and result.grasp_duration == pytest.approx(3.0)
     assert result.max_slip < 3.0

@@ -433,7 +433,7 @@ def _finite(x) -> bool:
 
 def _validate_motion(mo: MotionConfig) -> None:
     """task.motion.*: kinds, ranges and the fields each kind uses."""
-    from torchrl_energy.motion import KINDS, MOTIONS
+    from torchrl_energy.motion import DEFAULT_PERIOD, KINDS, MOTIONS
 
     f = "task.motion"
     _check(mo.kind in KINDS, f"{f}.kind", f"must be one of {KINDS}, got {mo.kind!r}")
@@ -461,6 +461,11 @@ def _validate_motion(mo: MotionConfig) -> None:
                    f"must be > 0 s (null: the kind's default), got {seg.period}")  # fmt: skip
             _check_amplitude(seg.kind, seg.amplitude, f"{g}.amplitude")
             _check(seg.cycles >= 1, f"{g}.cycles", f"must be >= 1 whole period, got {seg.cycles}")
+            period = seg.period if seg.period is not None else DEFAULT_PERIOD[seg.kind]
+            _check(seg.cycles * period >= mo.ramp, f"{g}.cycles",
+                   f"cycles x period = {seg.cycles * period:g} s is shorter than {f}.ramp = "
+                   f"{mo.ramp:g} s (the rate could not rise and fall back): raise the cycles "
+                   f"or lower {f}.ramp")  # fmt: skip
     else:
         _check(mo.period is None or (_finite(mo.period) and mo.period > 0), f"{f}.period",
                f"must be > 0 s (null: the kind's default), got {mo.period}")  # fmt: skip
@@ -471,7 +476,8 @@ def _validate_motion(mo: MotionConfig) -> None:
     try:
         mo.build()
     except ValueError as e:  # what only the motion itself can check (cycles vs ramp)
-        raise ConfigError(f"config field 'task.motion': task.{e}") from None
+        field = str(e).split(" ", 1)[0].rstrip(":")  # NominalMotion names it: motion.<field>
+        raise ConfigError(f"config field 'task.{field}': task.{e}") from None
 
 
 def _check_amplitude(kind: str, value: float | None, field: str) -> None:
@@ -531,6 +537,14 @@ def validate(cfg: TrainConfig) -> None:
     _check(0 <= p.force_min < p.force_max, "planner.force_min", "need 0 <= force_min < force_max")
     _check(math.isfinite(p.force_max), "planner.force_max", f"must be finite, got {p.force_max}")
     _check(p.horizon >= 1, "planner.horizon", f"must be >= 1 control step, got {p.horizon}")
+    # force closure puts 1.5 F* on the thumb and 0.75 F* on each of two fingers: 3 F* of
+    # normal force in all, so friction carries at most 3 mu F*; beyond that no force can hold
+    ob, g = cfg.task.object, 9.81
+    _check(ob.mass * g < 3 * ob.friction * p.force_max, "task.object.mass",
+           f"{ob.mass:g} kg weighs {ob.mass * g:.1f} N, more than the {3 * ob.friction * p.force_max:.1f} "
+           f"N of friction the grasp can give at planner.force_max={p.force_max:g} N and "
+           f"friction {ob.friction:g} (3 mu F*): the hand cannot lift it; lower the mass or "
+           "raise planner.force_max")  # fmt: skip
     _check(1 <= p.knots <= p.horizon, "planner.knots", "must be in [1, horizon]")
     for name in ("particles", "candidates", "iterations"):
         v = getattr(p, name)

@@ -186,6 +186,11 @@ class FingerForceController:
         self.depth = np.zeros(n) if depth is None else np.asarray(depth, dtype=float).copy()
         self.desired = np.zeros(n)
 
+    @property
+    def shares(self) -> np.ndarray:
+        """Normal force of each fingertip per newton of F* [F] (force closure)."""
+        return self._shares
+
     def set_grasp_force(self, grasp_force: float) -> None:
         f = float(np.clip(grasp_force, 0.0, self.cfg.max_grasp_force))
         self.desired = f * self._shares

@@ -344,8 +344,10 @@ def build_scene_xml(cfg: SceneConfig) -> str:
                       mass=f"{cfg.mass:g}", **contact, rgba="0.85 0.45 0.2 1")  # fmt: skip
     else:
         com, inertia = object_inertial(cfg)
-        ET.SubElement(obj, "inertial", pos=_fmt(com), mass=f"{cfg.mass:.9g}",
-                      diaginertia=_fmt(inertia))  # fmt: skip
+        # full precision: the model's inertia is exactly the computed one
+        exact = " ".join(f"{float(x):.17g}" for x in inertia)
+        ET.SubElement(obj, "inertial", pos=" ".join(f"{float(x):.17g}" for x in com),
+                      mass=f"{cfg.mass:.17g}", diaginertia=exact)  # fmt: skip
         _object_geoms(root, obj, cfg, contact)
     ET.SubElement(obj, "site", name="object_centre", pos="0 0 0", size="0.003")
 

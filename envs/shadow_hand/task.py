@@ -183,7 +183,7 @@ class GraspTask(base.Task):
         self._last_contacts = physics.tip_contacts()
         self.fingers.reset(depth=np.full(len(self.targets.push), -0.002))
         self.base.reset(physics)
-        self.fingers.set_grasp_force(self.cfg.acquisition_force)
+        self.fingers.set_grasp_force(self.acquisition_grasp_force())
         n = int(round(self.cfg.acquisition_time * self.cfg.sensor_rate))
         w = self.cfg.samples_per_step
         m.opt.gravity[:] = 0.0
@@ -204,6 +204,25 @@ class GraspTask(base.Task):
         self._lost = False
         self._slip = 0.0
         self._window = win
+
+    def acquisition_grasp_force(self) -> float:
+        """F* while the grasp is acquired, N: ``task.acquisition_force``, raised where friction
+        alone would not carry the object's weight with a 1.5x margin (a low friction, a heavy
+        object, the prism's sloped faces that the squeeze pushes down), so that every object
+        starts held; a real hand picks an object up with the force that lifts it.
+
+        Each fingertip's normal force N carries mu N cos(slope) - N sin(slope) of weight (the
+        slope of the gripped faces: the prism's; 0 for box and hammer)."""
+        s = self.scene
+        slope = 0.0
+        if s.shape == "prism":
+            slope = np.arctan2(0.5 * (s.size[0] - s.size[3]), s.size[2])
+        per_newton = (s.friction * np.cos(slope) - np.sin(slope)) * self.fingers.shares.sum()
+        weight = s.mass * float(np.linalg.norm(self._gravity))
+        need = 1.5 * weight / per_newton if per_newton > 0 else np.inf
+        return float(
+            min(max(self.cfg.acquisition_force, need), self.controller_cfg.max_grasp_force)
+        )
 
     def run_control_period(self, physics: GraspPhysics) -> None:
         """Advance one control period at the sensor rate, recording the tactile window."""
