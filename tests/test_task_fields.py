@@ -306,3 +306,23 @@ def test_mixed_motion_runs_the_three_motions_in_turn_at_varying_speeds_reproduci
         MotionSegment("y_rotate", None, None, 3),
     )
     assert cfg.run_name.startswith("zlift_900g_mixed_sched")
+
+
+def test_eval_command_tries_a_run_on_another_object(tmp_path, capsys):
+    import json
+
+    from torchrl_energy.cli import main
+    from torchrl_energy.loop import train
+
+    cfg = load_config(["method=fixed_force", "task.duration=1.0", "loop.trials=1",
+                       "log.rerun=false", "log.plots=false", f"out_dir={tmp_path}",
+                       "run_name=ff"])  # fmt: skip
+    train(cfg, echo=lambda *a: None)
+    capsys.readouterr()
+    run = str(tmp_path / "ff")
+    assert main(["eval", run, "--trials", "1", "task.object.mass=0.5",
+                 "task.object.friction=0.5"]) == 0  # fmt: skip
+    rows = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith("{")]
+    assert len(rows) == 1 and rows[0]["true_mass"] == pytest.approx(0.5)
+    assert main(["eval", run, "method.name=feedback_ctrl"]) == 2
+    assert "task.* and env.*" in capsys.readouterr().err
