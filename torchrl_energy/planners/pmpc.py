@@ -21,9 +21,10 @@ differentiable rollout (it opens ``torch.enable_grad()`` itself: collectors run 
 no_grad), projecting to the bounds after each step.
 
 Safety: the emitted force is always inside ``force_bounds``; if the optimisation yields a
-non-finite value, or no mass reference exists yet (the cost is then undefined), it emits the last
-safe force (the previous plan's next force, or ``initial_force``) and sets
-``("planner", "fallback")``.
+non-finite value, or no mass reference exists yet (m_ref <= 0 and no ``reference_prior``: the
+residual has nothing to be measured against, and ``MassFluctuationCost`` is then the effort term
+alone, which the lowest force minimises), it emits the last safe force (the previous plan's next
+force, or ``initial_force``) and sets ``("planner", "fallback")``.
 
 Warm start lives in the tensordict: ``("planner", "plan")`` [H] and ``("planner", "has_plan")``
 [1], registered on the env by ``PMPC.primer()`` (a ``TensorDictPrimer``: zero at every reset). The
