@@ -47,11 +47,37 @@ def rows(path: Path) -> list[dict]:
         ("planner.knots=50", "planner.knots"),
         ("loop.random_trials=11", "loop.random_trials"),
         ("loop.success_trials=-1", "loop.success_trials"),
+        ("planner.horizon=0", "planner.horizon"),  # was reported as a planner.knots error
+        ("planner.elites=100", "planner.elites"),
+        ("planner.particles=0", "planner.particles"),
+        ("planner.risk=-1", "planner.risk"),
+        ("planner.max_force_decrease=0", "planner.max_force_decrease"),
+        ("method.energy_scale=0", "method.energy_scale"),
+        ("method.force_scale=nan", "method.force_scale"),
+        ("model.clip_quantile=0.7", "model.clip_quantile"),
+        ("task.control_period=0", "task.control_period"),  # was a ZeroDivisionError
+        ("task.object.mass=4.8", "task.object.mass"),  # heavier than 3 mu F*_max can hold
+        ("task.duration=inf", "task.duration"),
     ],
 )
 def test_bad_fields_fail_at_start_naming_the_field(override, field):
-    with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+    with pytest.raises(ConfigError, match=field.replace(".", r"\.")) as err:
         load_config([override])
+    assert "\n" not in str(err.value)  # one line
+
+
+def test_env_level_errors_come_before_anything_on_disk_moves(tmp_path):
+    """A run that cannot start leaves the previous run under its name where it was."""
+    good = TINY + [f"out_dir={tmp_path}", "run_name=same", "loop.trials=1", "log.plots=false"]
+    train(load_config(good), echo=lambda *a: None)
+    before = sorted(p.name for p in tmp_path.iterdir())
+    for bad, field in [
+        (["task.control_period=0.05"], "task.control_period"),  # the sim env steps at 10 Hz
+        (["+env.kwargs.bogus=1"], "env.kwargs"),  # was a TypeError traceback
+    ]:
+        with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
+            LearningRun(load_config(good + bad), echo=lambda *a: None)
+        assert sorted(p.name for p in tmp_path.iterdir()) == before
 
 
 def test_unknown_field_and_unknown_recipe_are_rejected():

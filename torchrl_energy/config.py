@@ -238,17 +238,17 @@ def load_config(overrides: list[str] | None = None, config_name: str = "train") 
         with initialize_config_dir(config_dir=str(recipes_dir()), version_base=None):
             raw = compose(config_name=config_name, overrides=overrides)
     except HydraException as e:
-        raise ConfigError(f"bad recipe selection or override ({overrides}): {e}") from None
+        first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+        raise ConfigError(f"bad recipe selection or override ({overrides}): {first}") from None
     try:
         schema = OmegaConf.structured(TrainConfig)
         merged = OmegaConf.merge(schema, raw)
         cfg: TrainConfig = OmegaConf.to_object(merged)
     except OmegaConfBaseException as e:
+        err = _schema_error(e)
         key = getattr(e, "full_key", None) or "?"
         hint = f" ({_MOVED[key]})" if key in _MOVED else ""
-        raise ConfigError(
-            f"config field '{key}': {e.msg if hasattr(e, 'msg') else e}{hint}"
-        ) from None
+        raise ConfigError(f"{err}{hint}") from None
     validate(cfg)
     if cfg.run_name is None:
         cfg.run_name = default_run_name(cfg, overrides)
@@ -325,8 +325,7 @@ def load_eval_config(run_dir: str | Path, overrides: list[str] | None = None) ->
         )
         cfg: TrainConfig = OmegaConf.to_object(merged)
     except OmegaConfBaseException as e:
-        key = getattr(e, "full_key", None) or "?"
-        raise ConfigError(f"config field '{key}': {e.msg if hasattr(e, 'msg') else e}") from None
+        raise _schema_error(e) from None
     validate(cfg)
     return cfg
 
@@ -402,11 +401,17 @@ def load_saved_config(
         )  # fmt: skip
         cfg: TrainConfig = OmegaConf.to_object(merged)
     except OmegaConfBaseException as e:
-        key = getattr(e, "full_key", None) or "?"
-        raise ConfigError(f"config field '{key}': {e.msg if hasattr(e, 'msg') else e}") from None
+        raise _schema_error(e) from None
     cfg.resume = str(run_dir)
     validate(cfg)
     return cfg
+
+
+def _schema_error(e: OmegaConfBaseException) -> ConfigError:
+    """OmegaConf's multi-line message as one line naming the field."""
+    key = getattr(e, "full_key", None) or "?"
+    msg = str(getattr(e, "msg", None) or e).strip().splitlines()[0]
+    return ConfigError(f"config field '{key}': {msg}")
 
 
 def _pos(x: float) -> bool:
@@ -541,10 +546,10 @@ def validate(cfg: TrainConfig) -> None:
     # normal force in all, so friction carries at most 3 mu F*; beyond that no force can hold
     ob, g = cfg.task.object, 9.81
     _check(ob.mass * g < 3 * ob.friction * p.force_max, "task.object.mass",
-           f"{ob.mass:g} kg weighs {ob.mass * g:.1f} N, more than the {3 * ob.friction * p.force_max:.1f} "
-           f"N of friction the grasp can give at planner.force_max={p.force_max:g} N and "
-           f"friction {ob.friction:g} (3 mu F*): the hand cannot lift it; lower the mass or "
-           "raise planner.force_max")  # fmt: skip
+           f"{ob.mass:g} kg weighs {ob.mass * g:.1f} N, more than the "
+           f"{3 * ob.friction * p.force_max:.1f} N of friction the grasp can give at "
+           f"planner.force_max={p.force_max:g} N and friction {ob.friction:g} (3 mu F*): the "
+           "hand cannot lift it; lower the mass or raise planner.force_max")  # fmt: skip
     _check(1 <= p.knots <= p.horizon, "planner.knots", "must be in [1, horizon]")
     for name in ("particles", "candidates", "iterations"):
         v = getattr(p, name)

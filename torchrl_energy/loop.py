@@ -96,17 +96,23 @@ def make_base_env(cfg: TrainConfig, seed: int) -> EnvBase:
                 f"config field 'env.kwargs.{name}': the object is the task's now; set "
                 f"task.object.{name} instead"
             )
-    return factory(
-        mass=obj.mass,
-        motion=cfg.task.motion.build(),
-        duration=cfg.task.duration,
-        seed=seed,
-        shape=obj.shape,
-        size=None if obj.size is None else tuple(obj.size),
-        friction=obj.friction,
-        com_offset=None if obj.com_offset is None else tuple(obj.com_offset),
-        **kwargs,
-    )
+    try:
+        return factory(
+            mass=obj.mass,
+            motion=cfg.task.motion.build(),
+            duration=cfg.task.duration,
+            seed=seed,
+            shape=obj.shape,
+            size=None if obj.size is None else tuple(obj.size),
+            friction=obj.friction,
+            com_offset=None if obj.com_offset is None else tuple(obj.com_offset),
+            **kwargs,
+        )
+    except (TypeError, ValueError) as e:
+        # a misspelt or ill-typed env.kwargs entry, or a value the env refuses: name it
+        raise ConfigError(
+            f"config field 'env.kwargs' ({cfg.env.factory}, kwargs {sorted(kwargs)}): {e}"
+        ) from None
 
 
 class LearningRun:
