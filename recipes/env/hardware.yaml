@@ -5,6 +5,7 @@ name: hardware
 factory: envs.hardware.env:make_env
 sensor: ideal        # ignored: a real hand's sensors are what they are
 kwargs:
+  truth: true        # false: no ground truth at all (no weighed mass; sim server --no-truth)
   address: tcp://127.0.0.1:5555
   hand: shadow       # envs/hardware/hands/<hand>.yaml, or a path to a description
   timeout: 2.0       # s per command before a resend

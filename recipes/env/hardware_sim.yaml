@@ -4,6 +4,7 @@ name: hardware_sim
 factory: envs.hardware.env:make_env
 sensor: ideal        # the sim server's fingertip sensor model: ideal | realistic
 kwargs:
+  truth: true        # false: no ground truth at all (no weighed mass; sim server --no-truth)
   hand: shadow
   spawn: sim
   server_args: []    # extra `torchrl-energy serve sim` options, e.g. ["--record", "runs/rec"]
