@@ -17,6 +17,8 @@ from pathlib import Path
 from omegaconf import OmegaConf
 from omegaconf.errors import OmegaConfBaseException
 
+from torchrl_energy.errors import ConfigError
+
 __all__ = [
     "ConfigError",
     "EnvConfig",
@@ -46,10 +48,6 @@ METHODS = (
 )
 LEARNING_METHODS = ("energy_tactile", "energy_observed", "object_observed", "interaction_observed")
 OBSERVED_METHODS = ("object_observed", "interaction_observed")
-
-
-class ConfigError(ValueError):
-    """A recipe or override is malformed; the message names the field and the fix."""
 
 
 @dataclasses.dataclass

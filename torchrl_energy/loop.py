@@ -40,7 +40,8 @@ from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
 from torchrl_energy.baselines import FeedbackCtrl, FixedForce, RandomForce
-from torchrl_energy.config import LEARNING_METHODS, OBSERVED_METHODS, ConfigError, TrainConfig
+from torchrl_energy.config import LEARNING_METHODS, OBSERVED_METHODS, TrainConfig
+from torchrl_energy.errors import CheckpointError, ConfigError, EnvFault
 from torchrl_energy.models import FourierGaussianModel
 from torchrl_energy.motion import MotionPolicy
 from torchrl_energy.planners import PMPC
@@ -57,15 +58,6 @@ from torchrl_energy.transforms import (
 __all__ = ["CheckpointError", "EnvFault", "LearningRun", "make_base_env", "train"]
 
 CHECKPOINT_VERSION = 2
-
-
-class CheckpointError(RuntimeError):
-    """A checkpoint is unreadable or belongs to another configuration."""
-
-
-class EnvFault(RuntimeError):
-    """The env lost its hand mid-run (a hardware env's server died, stalled into its safe state,
-    or refused a command). Envs raise subclasses; the run resumes from its last checkpoint."""
 
 
 # the object fields every env factory takes (``task.object``), besides mass

@@ -17,7 +17,7 @@ import numpy as np
 import zmq
 
 from envs.hardware.protocol import TOKEN_ENV, ErrorCode, ProtocolError, decode, encode
-from torchrl_energy.loop import EnvFault
+from torchrl_energy.errors import EnvFault
 
 __all__ = ["HardwareClient", "HardwareConnectionError", "HardwareError", "SessionLost"]
 
