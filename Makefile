@@ -10,12 +10,13 @@ export MUJOCO_GL ?= disable
 setup: $(STAMP)
 
 # torch==2.13.0 first: it is the CPU build on this machine's disk; an unpinned
-# torch would pull a multi-GB CUDA build.
-$(STAMP): pyproject.toml
+# torch would pull a multi-GB CUDA build. constraints.txt pins every other package to the
+# versions docs/RESULTS.md was measured with.
+$(STAMP): pyproject.toml constraints.txt
 	test -x $(VPY) || $(PY) -m venv $(VENV)
 	$(VPY) -m pip install --quiet --upgrade pip
 	$(VPY) -m pip install --quiet torch==2.13.0
-	$(VPY) -m pip install --quiet -e '.[dev]'
+	$(VPY) -m pip install --quiet -c constraints.txt -e '.[dev]'
 	touch $(STAMP)
 
 test: setup

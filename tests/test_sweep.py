@@ -25,11 +25,19 @@ def sweep(tmp_path, *args):
 
 
 def test_joblib_sweep_runs_every_combination_and_a_rerun_skips_them(tmp_path):
-    sweep(tmp_path, "seed=0,1", "method=energy_tactile,fixed_force", "hydra.launcher.n_jobs=2")
+    first = sweep(
+        tmp_path, "seed=0,1", "method=energy_tactile,fixed_force", "hydra.launcher.n_jobs=2"
+    )
     runs = sorted(p.name for p in tmp_path.iterdir() if p.name.startswith("zlift"))
     assert runs == [
         f"zlift_900g_{m}_seed{s}" for m in ("energy_tactile", "fixed_force") for s in (0, 1)
     ]
+    # every progress line says which run it belongs to, and the sweep ends with one row per run
+    trial_lines = [x for x in first.stdout.splitlines() if " trial " in x and "/2 [" in x]
+    assert len(trial_lines) == 8
+    assert all(x.startswith("[zlift_900g_") for x in trial_lines)
+    table = first.stdout[first.stdout.index("| run | trials |") :].splitlines()
+    assert [row.split(" | ")[0].lstrip("| ") for row in table[2:6]] == runs
     for r in runs:
         lines = (tmp_path / r / "metrics.jsonl").read_text().splitlines()
         assert len(lines) == 2 and json.loads(lines[-1])["trial"] == 1
