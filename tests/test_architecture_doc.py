@@ -188,7 +188,7 @@ def test_layers_torchrl_energy_never_imports_envs_and_envs_compute_no_energy():
 # Modules owned by work in progress elsewhere whose docstrings still point outside the repository
 # (to the keys, now in docs/ARCHITECTURE.md; to physics notes); their owners replace the pointers,
 # then this set empties.
-PENDING = {"envs/shadow_hand/env.py", "envs/shadow_hand/scene.py"}
+PENDING: set[str] = set()  # files allowed to point outside the repo: none
 
 
 def test_nothing_points_to_a_design_document_outside_the_repository():

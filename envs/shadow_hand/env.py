@@ -3,7 +3,8 @@
 One step is one control period (default 10 Hz). The action is u = [centroid linear velocity (3),
 angular velocity (3), grasp force F* (1)] in SI units; the observation is the tactile window of the
 period (``W`` samples at the sensor rate, ``F`` grasping fingertips), the hand's joint positions,
-and ground truth under ``"privileged"`` for baselines and evaluation (keys: ``shared/DESIGN.md``):
+and ground truth under ``"privileged"`` for baselines and evaluation (every key with its shape and
+units: ``docs/ARCHITECTURE.md``):
 
 * ``("tactile", "force")`` [W, F, 3]: force ON the object by each fingertip, world, N
 * ``("tactile", "position")`` [W, F, 3]: contact point = fingertip FK + location on the pad, m

@@ -16,7 +16,7 @@ the installed assets; nothing is copied into this repository). The scene is buil
 World frame at reset: the object centre is at the origin, +z up, the squeeze axis is x (fingers on
 the +x face pushing -x, thumb on the -x face pushing +x), the finger row runs along y.
 
-Physics settings and why (measured in ``shared/NOTES.md``, "Grasp physics"):
+Physics settings and why (each measured on this scene while it was built):
 
 * ``implicitfast`` integrator, elliptic friction cones, ``impratio=10``, ``noslip_iterations=5``:
   pyramidal cones grip much more weakly, and impratio 1 / noslip 0 add force-independent creep.
