@@ -2,9 +2,10 @@
 
 ``RunRecorder`` writes one ``.rrd`` per run. Timeline ``interaction`` (s of simulated or real
 interaction across trials): per control step the grasp force F*, the mass estimate m~ (valid steps)
-and the running reference, the sums of applied and retained power; in 3D the fingertip contact
-points with force arrows. Where the env supplies ground truth (a simulator), also the slip and the
-object pose (a transform with its axes); a real hand's recording has neither. Timeline
+and the running reference, the step's mean applied power (W) and retained power (W/kg); in 3D the
+fingertip contact points (labelled) with force arrows. Where the env supplies ground truth (a
+simulator), also the slip and the object pose (a transform with its axes); a real hand's recording
+has neither. Timeline
 ``trial``: the per-trial metrics. Open it with ``rerun recording.rrd``.
 
 ``RerunLogger`` is the same backend behind torchrl's ``Logger`` interface (scalars, histograms,
@@ -54,8 +55,13 @@ class RunRecorder:
         mass = nxt["energy", "mass"].squeeze(-1).numpy()
         valid = nxt["energy", "valid"].squeeze(-1).numpy()
         ref = nxt["energy", "mass_reference"].squeeze(-1).numpy()
-        pa = nxt["energy", "applied_power"].sum(-1).numpy()
-        pr = nxt["energy", "retained_power"].sum(-1).numpy()
+        # the energy state holds each control step's energy (J, J/kg); the recording shows the
+        # step's mean power, W and W/kg, on the time axis it is plotted against
+        times_w = nxt["tactile", "time"].double()
+        dt = (times_w[:, -1] - times_w[:, 0]) * times_w.shape[-1] / max(times_w.shape[-1] - 1, 1)
+        dt = torch.where(dt > 0, dt, torch.ones_like(dt)).numpy()
+        pa = nxt["energy", "applied_power"].sum(-1).double().numpy() / dt
+        pr = nxt["energy", "retained_power"].sum(-1).double().numpy() / dt
         contacts = nxt["tactile", "position"][:, -1].numpy()
         forces = nxt["tactile", "force"][:, -1].numpy()
         # ground truth only where the env supplies it (a real hand: none of it)
@@ -66,17 +72,18 @@ class RunRecorder:
         obj = truth["object_position"].numpy() if pose else None
         quat = truth["object_orientation"].numpy() if pose else None  # (w, x, y, z)
         times = t0 + nxt["tactile", "time"][:, -1].numpy()
+        names = [f"fingertip {k}" for k in range(contacts.shape[-2])]
         for i, t in enumerate(times):
             rec.set_time("interaction", duration=float(t))
             rec.log("control/grasp_force_N", rr.Scalars([float(force[i])]))
             if valid[i]:
                 rec.log("energy/mass_estimate_kg", rr.Scalars([float(mass[i])]))
             rec.log("energy/mass_reference_kg", rr.Scalars([float(ref[i])]))
-            rec.log("energy/applied_power_J", rr.Scalars([float(pa[i])]))
-            rec.log("energy/retained_power_J_per_kg", rr.Scalars([float(pr[i])]))
+            rec.log("energy/applied_power_W", rr.Scalars([float(pa[i])]))
+            rec.log("energy/retained_power_W_per_kg", rr.Scalars([float(pr[i])]))
             if slip is not None and np.isfinite(slip[i]):
                 rec.log("truth/slip_mm", rr.Scalars([float(slip[i])]))
-            rec.log("scene/contacts", rr.Points3D(contacts[i], radii=0.003))
+            rec.log("scene/contacts", rr.Points3D(contacts[i], radii=0.003, labels=names))
             rec.log("scene/forces", rr.Arrows3D(origins=contacts[i], vectors=0.005 * forces[i]))
             if not pose or not np.isfinite(obj[i]).all():
                 continue
