@@ -478,6 +478,18 @@ class OverLimitWatch:
         return int(over.any(axis=0).sum())
 
 
+def _squeeze_peak(targets: np.ndarray) -> float:
+    """The largest fingertip force (N) a squeeze with these targets produces in equilibrium:
+    the fingertip that balances all others carries their sum, so max(largest, sum - largest)
+    (exact for force closure's thumb = sum of the fingers; an upper bound for unbalanced
+    targets, where the fingertip with the lower target is pushed back to carry the others)."""
+    t = np.clip(np.nan_to_num(np.asarray(targets, float)), 0.0, None)
+    if t.size == 0:
+        return 0.0
+    top = float(t.max())
+    return max(top, float(t.sum()) - top)
+
+
 # --- the server ---
 class HandServer:
     """Serves one hand to one client at a time (see PROTOCOL.md, "Sessions").
@@ -502,10 +514,11 @@ class HandServer:
         nf = backend.description.num_fingers
         self._normals = pad_normals(backend)
         shares = getattr(backend, "force_shares", None)
-        # largest fingertip target per N of F*: known from the backend, else learned (a
-        # conservative 2 until the first grasp-force period shows it)
-        self._share = float(np.max(shares)) if shares is not None else 2.0
-        self._gain = 1.0  # measured peak normal force per N of the largest target, >= 1
+        # each fingertip's target per N of F*: known from the backend, else learned from the
+        # applied targets (1 each until then: conservative, the squeeze peak is then (F-1) F*)
+        self._shares_known = shares is not None
+        self._shares = np.asarray(shares, float) if shares is not None else np.ones(nf)
+        self._gain = 1.0  # measured peak normal force per N of the squeeze's predicted peak
         self.force_watch = OverLimitWatch(
             nf, self.cfg.max_finger_force + self.cfg.force_tolerance, backend.timing["window"]
         )
@@ -807,8 +820,8 @@ class HandServer:
         predicted measured normal force of every fingertip stays within max_finger_force;
         returns (observation, whether the targets were lowered, the scale)."""
         limit = self.cfg.max_finger_force
-        top = self._share * grasp if grasp is not None else float(np.max(fingers, initial=0.0))
-        predicted = self._gain * top  # N: the largest measured normal force expected
+        targets = self._shares * grasp if grasp is not None else np.asarray(fingers, float)
+        predicted = self._gain * _squeeze_peak(targets)  # N: the largest expected normal force
         scale = min(1.0, limit / predicted) if predicted > limit else 1.0
         if grasp is not None:
             grasp = grasp * scale
@@ -825,20 +838,20 @@ class HandServer:
 
     def _learn(self, obs: dict, grasp: float | None, scale: float) -> None:
         """Update the limiter's model from the period just run: the measured peak normal force
-        per N of the largest target (at least 1: the targets alone are never trusted to be
-        exceeded less), and the largest fingertip share of F*; feed the violation watch."""
+        per N of the squeeze's predicted peak (at least 1: never trust a fingertip to press less
+        than its target), and each fingertip's share of F*; feed the violation watch."""
         normal = measured_normal(obs["force"], self._normals)
         over = self.force_watch.update(normal)
         self.stats["over_limit_periods"] += int(over > 0)
         obs["over_limit"] = over
-        applied = np.asarray(obs["applied_finger_forces"], dtype=float)
-        top = float(np.max(applied, initial=0.0))
         if not getattr(self.backend, "obeys_commands", True):
             return  # replayed forces do not answer our targets
-        if top > 0.5 and np.isfinite(normal).any():  # N: below it the ratio is noise
-            self._gain = max(1.0, float(np.nanmax(normal)) / top)
-        if grasp is not None and grasp > 0.5:
-            self._share = max(self._share, top / grasp)
+        applied = np.asarray(obs["applied_finger_forces"], dtype=float)
+        peak = _squeeze_peak(applied)
+        if peak > 0.5 and np.isfinite(normal).any():  # N: below it the ratio is noise
+            self._gain = max(1.0, float(np.nanmax(normal)) / peak)
+        if grasp is not None and grasp > 0.5 and not self._shares_known:
+            self._shares = np.maximum(self._shares, applied / grasp)
 
     def _serve_clipped(self, obs: dict) -> None:
         """A backend that cannot obey (replay) never serves a fingertip force above the
