@@ -18,7 +18,14 @@ Servers run as child processes on 127.0.0.1 (``torchrl-energy serve sim ...``), 
 
     python benchmarks/hardware_loop.py [--quick] [--seconds 20] [--commands 2000] [--seeds 3]
 
-The last line of output is one JSON object (``rate_hz``, ``p99_ms``, ``force_limit_violations``).
+5. **Measured force and fuzzing**: every recorded observation's measured fingertip normal force is
+   checked for runs above ``max_finger_force + force_tolerance`` longer than one control period
+   (``measured_force_violations``), and ``tests/test_hand_server_fuzz.py``'s fuzzer sends
+   ``--fuzz`` messages (default 10,000) to a sim-backed server (``fuzz_messages``,
+   ``fuzz_crashes``, ``fuzz_undecodable_replies``).
+
+The last line of output is one JSON object (``rate_hz``, ``p99_ms``, ``force_limit_violations``,
+``measured_force_violations``, ``fuzz_messages``, ``fuzz_crashes``, ``fuzz_undecodable_replies``).
 """
 
 from __future__ import annotations
@@ -175,6 +182,50 @@ def force_limit_violations(*dirs: Path) -> dict:
     return {"observations_checked": checked, "violations": violations}
 
 
+def measured_force_violations(*dirs: Path) -> dict:
+    """Runs of a fingertip's measured normal force above the servers' limit + tolerance longer
+    than one control period, over every recorded observation in order (reset to reset)."""
+    from envs.hardware.hands import load_hand
+    from envs.hardware.recording import read_recording
+    from envs.hardware.server import OverLimitWatch, measured_normal, pad_normals
+
+    violations, peak = 0, 0.0
+    for d in dirs:
+        for path in d.glob("*.msgpack"):
+            header, records = read_recording(path)
+
+            class _Hand:  # what pad_normals needs of a backend
+                description = load_hand(header["hand"]["name"])
+
+            limits = header["limits"]
+            watch = OverLimitWatch(_Hand.description.num_fingers,
+                                   limits["max_finger_force"] + limits.get("force_tolerance", 0.0),
+                                   header["timing"]["window"])  # fmt: skip
+            normals = pad_normals(_Hand)
+            for r in records:
+                msg = r.get("message")
+                if r["dir"] == "in" or msg is None or msg["type"] != "observation":
+                    continue
+                if msg["status"].get("reset"):
+                    watch.reset()
+                watch.update(measured_normal(msg["force"], normals))
+            violations += watch.violations
+            peak = max(peak, watch.peak)
+    return {"violations": violations, "peak_measured_force": round(peak, 3)}
+
+
+def fuzz(messages: int) -> dict:
+    """The test suite's fuzzer against a sim-backed server (``HandServer.handle``, no sockets)."""
+    from envs.hardware.server import SimBackend
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    from test_hand_server_fuzz import run_fuzz
+
+    with tempfile.TemporaryDirectory() as tmp:
+        counts = run_fuzz(SimBackend(mass=0.9), messages, seed=0, record_dir=tmp)
+    return {k: v for k, v in counts.items() if k != "stats"}
+
+
 def learning(seeds: int, trials: int, out: str) -> dict:
     from torchrl_energy.config import load_config
     from torchrl_energy.loop import summarize, train
@@ -210,6 +261,7 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--trials", type=int, default=8)
     p.add_argument("--out", default="benchmarks/out/hardware_loop")
+    p.add_argument("--fuzz", type=int, default=10_000, help="fuzz messages (0: none)")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     seconds = args.seconds or (5.0 if args.quick else 20.0)
@@ -225,16 +277,35 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"  {rtt}", flush=True)
         forces = force_limit_violations(rec_rt, rec_ls)
         print(f"  force limits: {forces}", flush=True)
+        measured = measured_force_violations(rec_rt, rec_ls)
+        print(f"  measured fingertip forces: {measured}", flush=True)
+    print(f"fuzz: {args.fuzz} messages ...", flush=True)
+    fuzzed = fuzz(args.fuzz) if args.fuzz else {"messages": 0, "crashes": 0,
+                                                 "undecodable_replies": 0}  # fmt: skip
+    print(f"  {fuzzed}", flush=True)
     result = {
         "benchmark": "hardware_loop",
         "machine": f"{os.cpu_count()} cores, {sys.platform}",
         "rate_hz": rate["rate_hz"],
         "p99_ms": rate["protocol_round_trip"]["p99_ms"],
         "force_limit_violations": forces["violations"],
+        "measured_force_violations": measured["violations"],
+        "fuzz_messages": fuzzed["messages"],
+        "fuzz_crashes": fuzzed["crashes"],
+        "fuzz_undecodable_replies": fuzzed["undecodable_replies"],
         "rate": rate,
         "round_trip": rtt,
         "force_limits": forces,
-        "targets": {"rate_hz": ">= 100", "p99_ms": "< 5", "force_limit_violations": 0},
+        "measured_forces": measured,
+        "fuzz": fuzzed,
+        "targets": {
+            "rate_hz": ">= 100",
+            "p99_ms": "< 5",
+            "force_limit_violations": 0,
+            "measured_force_violations": 0,
+            "fuzz_crashes": 0,
+            "fuzz_undecodable_replies": 0,
+        },
     }
     if not args.quick:
         print(f"learning: {args.seeds} seeds x env=hardware_sim / env=sim ...", flush=True)
