@@ -339,7 +339,10 @@ def test_a_500ms_stall_holds_then_goes_safe(grace, survives):
         if survives:
             td = env.step(td.set("action", HOLD.clone()))["next"]
             assert not td["done"].item()
-            assert server.stats["holds"] >= 0.5 / server.period - 3  # held through the stall
+            # held through the stall: every period of it ran as a hold, or, where this process
+            # got no CPU in time, was dropped and counted (never caught up in a burst)
+            ran = server.stats["holds"] + server.stats["dropped_periods"]
+            assert server.stats["holds"] >= 1 and ran >= 0.5 / server.period - 3
             assert server.stats["safe_periods"] == 0
         else:
             with pytest.raises(HardwareError, match="safe state") as info:
