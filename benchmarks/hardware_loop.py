@@ -14,7 +14,9 @@ Servers run as child processes on 127.0.0.1 (``torchrl-energy serve sim ...``), 
    of every recorded session is checked for an applied fingertip target above the limit.
 4. **Learning through the hardware path** (not with ``--quick``): ``--seeds`` energy_tactile runs
    on zlift_900g through ``env=hardware_sim`` (a lock-step sim server on loopback) beside the same
-   runs on ``env=sim``: grasp duration per trial and time to the first 25 s grasp.
+   runs on ``env=sim``, and through ``env=hardware_sim env.kwargs.truth=false`` (a server with no
+   ground truth: loss from contact alone): grasp duration per trial and time to the first 25 s
+   grasp.
 
     python benchmarks/hardware_loop.py [--quick] [--seconds 20] [--commands 2000] [--seeds 3]
 
@@ -231,10 +233,17 @@ def learning(seeds: int, trials: int, out: str) -> dict:
     from torchrl_energy.loop import summarize, train
 
     result = {}
-    for env in ("hardware_sim", "sim"):
+    # "hardware_sim_no_truth": the same server with no ground truth at all (serve sim --no-truth,
+    # no weighed mass): what a real hand gives the loop
+    variants = {
+        "hardware_sim": ["env=hardware_sim"],
+        "sim": ["env=sim"],
+        "hardware_sim_no_truth": ["env=hardware_sim", "env.kwargs.truth=false"],
+    }
+    for env, selection in variants.items():
         curves, times, walls = [], [], []
         for seed in range(seeds):
-            cfg = load_config([f"env={env}", "task=zlift_900g", f"seed={seed}",
+            cfg = load_config([*selection, "task=zlift_900g", f"seed={seed}",
                                f"loop.trials={trials}", f"out_dir={out}/{env}",
                                "log.progress=false"])  # fmt: skip
             t0 = time.perf_counter()
