@@ -188,11 +188,11 @@ def test_frame_orientation_follows_a_rotated_grasp():
 
 
 def test_config_rejects_bad_values_by_name():
-    with pytest.raises(ValueError, match="energy.velocity_order"):
+    with pytest.raises(ValueError, match="EnergyConfig.velocity_order"):
         EnergyConfig(velocity_order=3)
-    with pytest.raises(ValueError, match="energy.velocity_samples"):
+    with pytest.raises(ValueError, match="EnergyConfig.velocity_samples"):
         EnergyConfig(velocity_samples=2)
-    with pytest.raises(ValueError, match="energy.gate"):
+    with pytest.raises(ValueError, match="EnergyConfig.gate"):
         EnergyConfig(gate=-1)
 
 

@@ -77,17 +77,19 @@ class EnergyConfig:
 
     def __post_init__(self) -> None:
         if self.velocity_order not in (1, 2):
-            raise ValueError(f"energy.velocity_order must be 1 or 2, got {self.velocity_order}")
+            raise ValueError(
+                f"EnergyConfig.velocity_order must be 1 or 2, got {self.velocity_order}"
+            )
         vs = self.velocity_samples
         if vs is not None and vs < self.velocity_order + 1:
             raise ValueError(
-                f"energy.velocity_samples must be >= velocity_order + 1 = "
+                f"EnergyConfig.velocity_samples must be >= velocity_order + 1 = "
                 f"{self.velocity_order + 1}, got {vs}"
             )
         if not self.gate >= 0:
-            raise ValueError(f"energy.gate must be >= 0 J/kg, got {self.gate}")
+            raise ValueError(f"EnergyConfig.gate must be >= 0 J/kg, got {self.gate}")
         if self.min_contacts < 1:
-            raise ValueError(f"energy.min_contacts must be >= 1, got {self.min_contacts}")
+            raise ValueError(f"EnergyConfig.min_contacts must be >= 1, got {self.min_contacts}")
 
 
 def sanitize(

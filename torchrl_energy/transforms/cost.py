@@ -83,11 +83,15 @@ class MassFluctuationCost(Transform):
         time_dim: int = -1,
     ):
         if not energy_scale > 0:
-            raise ValueError(f"cost.energy_scale must be > 0 J, got {energy_scale}")
+            raise ValueError(
+                f"MassFluctuationCost energy_scale must be > 0 J (recipe field "
+                f"method.energy_scale), got {energy_scale}"
+            )
         if not (effort_weight >= 0 and force_scale > 0):
             raise ValueError(
-                f"cost.effort_weight must be >= 0 and cost.force_scale > 0, got "
-                f"{effort_weight}, {force_scale}"
+                f"MassFluctuationCost needs effort_weight >= 0 and force_scale > 0 N (recipe "
+                f"fields method.effort_weight, method.force_scale), got {effort_weight}, "
+                f"{force_scale}"
             )
         super().__init__(in_keys=[state_key, reference_key, action_key], out_keys=[reward_key])
         self.energy_scale, self.effort_weight, self.force_scale = (
