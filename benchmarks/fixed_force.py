@@ -8,6 +8,22 @@ per mass, one line per motion) to ``--out``; the last line of output is one JSON
 
     python benchmarks/fixed_force.py            # full grid, ~2 min on 2 cores
     python benchmarks/fixed_force.py --quick    # coarse grid, 6 s trials, < 1 min
+
+``--tier dynamic`` runs the same analysis on the dynamic tier, the task recipes
+``recipes/task/dyn_*.yaml`` (faster motions, friction 0.5, the prism, the hammer, the mixed motion),
+through the TorchRL env and ``EnergyAbstraction`` as a learning run sees them (fixed F*, 25 s,
+seed 0). Per pair: the least F* that held 25 s (1 N grid from 1 N, 0.5 N at the edge), the
+partial-slip band (forces whose trials slipped >= 2 mm, or held >= 5 s and were then lost), the
+spread of the mass estimate m~ vs F*, and the lead time of the energy residual before each loss
+after >= 5 s (see ``dynamic_analysis``); for the tier: the span of the least holding forces and the
+best single fixed force. Trials are appended to ``--out``/fixed_force_dynamic/trials.jsonl as they
+finish, and a rerun skips the ones there (delete the file to start over).
+
+    python benchmarks/fixed_force.py --tier dynamic           # ~25 min on 2 free cores
+    python benchmarks/fixed_force.py --tier dynamic --quick   # 2 pairs, 4 forces, 6 s, < 1 min
+
+``--tier creep`` measures the Y-rotate creep of a 0.9 kg box (slip after 25 s at three forces)
+under each physics setting of ``CREEP_SETTINGS`` (``--quick``: two settings, 6 s).
 """
 
 from __future__ import annotations
@@ -136,13 +152,570 @@ def _table(pairs: list[dict], tracking: list[dict]) -> str:
     return "\n".join(lines) + "\n"
 
 
+# --- the dynamic tier (``--tier dynamic``) ---
+DYN_PREFIX = "dyn_"
+DYN_MAX_FORCE = 15.0  # N, the controller's limit
+DYN_UPPER = (9.0, 12.0, DYN_MAX_FORCE)  # N, run above a pair's clear hold
+DYN_QUICK_PAIRS = ("dyn_xzcircle_900g", "dyn_zlift_500g_mu05")
+DYN_QUICK_FORCES = (3.0, 7.0, 11.0, 15.0)
+BAND_SLIP_MM = 2.0  # a trial that slipped this much is in the partial-slip band
+BAND_HELD_S = 5.0  # ... and so is one lost after holding this long
+LEAD_PERCENTILE = 99.0
+LEAD_WARMUP_S = 2.0  # the variant that ignores the first seconds (start ramp, first references)
+_ENVS: dict = {}  # per worker process: built envs by (task, duration)
+
+
+def dynamic_tasks() -> list[str]:
+    """The dynamic tier's task recipes (``recipes/task/dyn_*.yaml``), in name order."""
+    from torchrl_energy.config import recipes_dir
+
+    return sorted(p.stem for p in (recipes_dir() / "task").glob(f"{DYN_PREFIX}*.yaml"))
+
+
+def _dyn_env(task: str, duration: float):
+    from torchrl_energy.config import load_config
+    from torchrl_energy.loop import make_base_env
+
+    key = (task, duration)
+    if key not in _ENVS:
+        cfg = load_config([f"task={task}", f"task.duration={duration}"])
+        _ENVS[key] = (make_base_env(cfg, seed=0), cfg.task)
+    return _ENVS[key]
+
+
+def _dyn_trial(args: tuple[str, float, float]) -> dict:
+    """One fixed-F* trial of a dynamic-tier task through the TorchRL env, with the energy
+    abstraction applied to the whole rollout (offline: the same keys as online, in one pass).
+
+    ``residual`` per step is |e|, e = 1^T P^A - m_ref 1^T P~^R (J) with m_ref the episode's
+    running mass reference before the step, 0 while there is none: the residual that
+    ``MassFluctuationCost`` penalises."""
+    import numpy as np
+    import torch
+
+    from torchrl_energy.motion import MotionPolicy
+    from torchrl_energy.transforms import EnergyAbstraction, residual_vector
+
+    torch.set_num_threads(1)
+    task, force, duration = args
+    env, tcfg = _dyn_env(task, duration)
+    env.set_seed(0)
+    steps = int(round(duration / env.control_period))
+    policy = MotionPolicy(env.motion, env.control_period, grasp_force=force)
+    start = time.time()
+    with torch.no_grad():
+        td = EnergyAbstraction()(env.rollout(steps, policy, break_when_any_done=True))
+    nxt = td["next"]
+    slip = nxt["privileged", "slip"].squeeze(-1).double().numpy()
+    lost = bool(nxt["terminated"][-1, 0])
+    ref = td["energy", "mass_reference"].double()
+    e = (residual_vector(ref) * nxt["energy", "state"].double()).sum(-1)
+    e = torch.where(ref.squeeze(-1) > 0, e, torch.zeros_like(e)).abs().numpy()
+    valid = nxt["energy", "valid"].squeeze(-1).numpy()
+    rel = nxt["energy", "mass"].squeeze(-1).double().numpy()[valid] / tcfg.object.mass - 1
+    return {
+        "task": task,
+        "force": force,
+        "duration": duration,
+        "held": not lost,
+        "grasp_duration": round(len(slip) * env.control_period, 3) if lost else duration,
+        "max_slip_mm": round(float(slip.max()), 3),
+        "final_slip_mm": round(float(slip[-1]), 3),
+        "spread": round(float(rel.std()), 5) if valid.sum() > 2 else None,
+        "bias": round(float(np.median(rel)), 5) if valid.sum() > 2 else None,
+        "valid_steps": int(valid.sum()),
+        "residual": [round(float(x), 6) for x in e],
+        "has_reference": (ref.squeeze(-1) > 0).numpy().astype(int).tolist(),
+        "control_period": env.control_period,
+        "wall_s": round(time.time() - start, 2),
+    }
+
+
+def _dyn_pair(args: tuple[str, float, tuple[float, ...] | None, str]) -> list[dict]:
+    """The trials of one pair. ``forces`` None: the adaptive grid -- 1 N steps up from 1 N until
+    two forces in a row hold with < ``BAND_SLIP_MM`` slip (the clear hold), then ``DYN_UPPER``
+    forces above it, then F_hold - 0.5 N where F_hold - 1 N failed.
+    Trials already in ``log`` (jsonl) are reused; new ones are appended as they finish."""
+    task, duration, forces, log = args
+    done = {}
+    if os.path.exists(log):
+        with open(log) as fh:
+            for line in fh:
+                t = json.loads(line)
+                if t["task"] == task and t["duration"] == duration:
+                    done[t["force"]] = t
+
+    def run(f: float) -> dict:
+        if f not in done:
+            done[f] = _dyn_trial((task, f, duration))
+            with open(log, "a") as fh:
+                fh.write(json.dumps(done[f]) + "\n")
+        return done[f]
+
+    if forces is not None:
+        for f in forces:
+            run(f)
+        return [done[f] for f in sorted(forces)]
+    clear, f = 0, 1.0
+    while f <= DYN_MAX_FORCE:
+        t = run(f)
+        clear = clear + 1 if t["held"] and t["max_slip_mm"] < BAND_SLIP_MM else 0
+        f += 1.0
+        if clear == 2:
+            break
+    for g in DYN_UPPER:
+        if g >= f:
+            run(g)
+    held = [g for g, t in done.items() if t["held"]]
+    if held:
+        h = min(held)
+        if h - 1.0 in done and not done[h - 1.0]["held"]:
+            run(h - 0.5)
+    return [done[g] for g in sorted(done)]
+
+
+def _percentile(xs, q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(np.asarray(xs, dtype=float), q)) if len(xs) else float("inf")
+
+
+def dynamic_analysis(pairs: dict[str, list[dict]], imputed_above_clear: bool = True) -> dict:
+    """The tier's figures from each pair's trials (``{task: [trial, ...]}``, see ``_dyn_trial``).
+
+    Per pair: ``least_hold_force`` (least F* that held the whole trial), ``band`` (forces whose
+    trials slipped >= 2 mm or held >= 5 s before they were lost) and ``band_width`` (its highest
+    minus its lowest force, 0 for one force), the m~ spread per force, and ``lead_times``: for
+    each trial lost after >= 5 s, the time from the first step whose |e| exceeded the 99th
+    percentile of |e| over the steps (with a reference) of the pair's held trials to the loss
+    (0 when no step did). Tier: the best single fixed force, the one F* of the 1 N grid that
+    maximises the mean grasp duration over the pairs (the least of ties); a pair not run at a
+    force above its clear hold (two held forces in a row) counts as held there."""
+    out_pairs = []
+    for name, trials in pairs.items():
+        trials = sorted(trials, key=lambda t: t["force"])
+        held = [t for t in trials if t["held"]]
+        least = min((t["force"] for t in held), default=None)
+        band = [t["force"] for t in trials
+                if (t["held"] and t["max_slip_mm"] >= BAND_SLIP_MM)
+                or (not t["held"] and t["grasp_duration"] >= BAND_HELD_S)]  # fmt: skip
+        ref = [e for t in held for e, h in zip(t["residual"], t["has_reference"], strict=True)
+               if h]  # fmt: skip
+        threshold = _percentile(ref, LEAD_PERCENTILE)
+        k0 = int(round(LEAD_WARMUP_S / trials[0]["control_period"]))
+        late = [e for t in held for e, h in list(zip(t["residual"], t["has_reference"],
+                                                      strict=True))[k0:] if h]  # fmt: skip
+        late_threshold = _percentile(late, LEAD_PERCENTILE)
+        leads, lead_rows, false_alarms, late_alarms, late_leads = [], [], [], [], []
+        for t in trials:
+            above = [e > threshold for e in t["residual"]]
+            first = above.index(True) if any(above) else None
+            late_above = [k for k, e in enumerate(t["residual"]) if k >= k0 and e > late_threshold]
+            if t["held"]:  # what the same rule says on a trial that was not lost
+                false_alarms.append(first is not None)
+                late_alarms.append(bool(late_above))
+                continue
+            if t["grasp_duration"] < BAND_HELD_S:
+                continue
+            dt = t["control_period"]
+            warned_at = (first + 1) * dt if first is not None else t["grasp_duration"]
+            lead = round(t["grasp_duration"] - warned_at, 2)
+            # the final run of steps above the threshold that reaches the loss (its last or
+            # second-to-last step): from the end of its first step to the loss, like the lead
+            k = len(above) - 1 if above[-1] else len(above) - 2
+            while k >= 0 and above[k]:
+                k -= 1
+            run = t["grasp_duration"] - (k + 2) * dt if k + 1 < len(above) and above[k + 1] else 0
+            leads.append(lead)
+            late_at = (late_above[0] + 1) * dt if late_above else t["grasp_duration"]
+            late_leads.append(round(t["grasp_duration"] - late_at, 2))
+            lead_rows.append({"force": t["force"], "lost_at": t["grasp_duration"], "lead": lead,
+                              "warned": first is not None,
+                              "final_run": round(max(run, 0.0), 2)})  # fmt: skip
+        out_pairs.append({
+            "name": name,
+            "least_hold_force": least,
+            "greatest_failed_below": max((t["force"] for t in trials if not t["held"]
+                                          and (least is None or t["force"] < least)),
+                                         default=None),
+            "band": band,
+            "band_width": round(max(band) - min(band), 2) if band else 0.0,
+            # the failing side alone: from the least force lost after >= 5 s to the least hold
+            "edge_band_width": round(least - min(late), 2) if least and (late := [
+                t["force"] for t in trials if not t["held"] and t["force"] < least
+                and t["grasp_duration"] >= BAND_HELD_S]) else 0.0,
+            "lead_times": leads,
+            "lead_detail": lead_rows,
+            "residual_threshold": threshold if ref else None,
+            "held_trials_with_alarm": [sum(false_alarms), len(false_alarms)],
+            "lead_times_after_warmup": late_leads,
+            "held_trials_with_alarm_after_warmup": [sum(late_alarms), len(late_alarms)],
+            "duration": max(t["duration"] for t in trials),
+            "trials": [{k: t[k] for k in ("force", "held", "grasp_duration", "max_slip_mm",
+                                          "final_slip_mm", "spread", "bias", "valid_steps")}
+                       for t in trials],
+        })  # fmt: skip
+    grid = [float(f) for f in range(1, int(DYN_MAX_FORCE) + 1)]
+
+    def duration_at(p: dict, f: float) -> float | None:
+        by_force = {t["force"]: t for t in p["trials"]}
+        if f in by_force:
+            return by_force[f]["grasp_duration"]
+        ts = p["trials"]
+        for a, b in zip(ts, ts[1:], strict=False):  # the clear hold: two held in a row
+            if a["held"] and b["held"] and b["force"] - a["force"] == 1.0 and f > b["force"]:
+                return ts[-1]["grasp_duration"] if imputed_above_clear else None
+        return None
+
+    best, best_mean = None, -1.0
+    for f in grid:
+        durations = [duration_at(p, f) for p in out_pairs]
+        if any(d is None for d in durations) or not durations:
+            continue
+        mean = sum(durations) / len(durations)
+        if mean > best_mean + 1e-9:
+            best, best_mean = f, mean
+    failed = [p["name"] for p in out_pairs if best is not None
+              and duration_at(p, best) < p["duration"] - 1e-9]  # fmt: skip
+    over = [p["name"] for p in out_pairs if best is not None and p["least_hold_force"]
+            and best >= 2 * p["least_hold_force"]]  # fmt: skip
+    leasts = [p["least_hold_force"] for p in out_pairs if p["least_hold_force"]]
+    all_leads = [x for p in out_pairs for x in p["lead_times"]]
+    runs = [r["final_run"] for p in out_pairs for r in p["lead_detail"]]
+    alarms = [sum(x) for x in zip(*(p["held_trials_with_alarm"] for p in out_pairs), strict=True)]
+    late_alarms = [sum(x) for x in zip(*(p["held_trials_with_alarm_after_warmup"]
+                                         for p in out_pairs), strict=True)]  # fmt: skip
+    late_leads = [x for p in out_pairs for x in p["lead_times_after_warmup"]]
+    return {
+        "pairs": out_pairs,
+        "least_hold_span": round(max(leasts) / min(leasts), 2) if leasts else None,
+        "pairs_band_ge_1N": sum(p["band_width"] >= 1.0 for p in out_pairs),
+        "pairs_edge_band_ge_1N": sum(p["edge_band_width"] >= 1.0 for p in out_pairs),
+        "best_fixed_force": best,
+        "best_fixed_mean_duration": round(best_mean, 2) if best is not None else None,
+        "best_fixed_failed_pairs": failed,
+        "best_fixed_over_2x_pairs": over,
+        "lead_share_0p5s": round(sum(x >= 0.5 for x in all_leads) / len(all_leads), 3)
+        if all_leads
+        else None,
+        "lead_count": len(all_leads),
+        # the same rule on held trials: how many had a step above their pair's threshold
+        "held_trials_with_alarm": alarms if alarms else [0, 0],
+        "final_run_share_0p5s": round(sum(x >= 0.5 for x in runs) / len(runs), 3) if runs else None,
+        # the rule with the first LEAD_WARMUP_S of every trial left out (threshold and alarm)
+        "lead_share_0p5s_after_warmup": round(
+            sum(x >= 0.5 for x in late_leads) / len(late_leads), 3
+        )
+        if late_leads
+        else None,
+        "held_trials_with_alarm_after_warmup": late_alarms if late_alarms else [0, 0],
+    }
+
+
+def executed_peak_acceleration(motion, control_period: float = 0.1) -> float:
+    """Peak centroid acceleration of ``motion`` as the env executes it, m/s^2: the base ramps
+    linearly between the commanded velocities of successive control steps (clipped to the
+    action bounds), so its acceleration is the largest |v_k - v_{k-1}| / control_period after
+    the start ramp."""
+    import torch
+
+    from envs.shadow_hand.env import MAX_LINEAR_VELOCITY
+
+    t = torch.arange(1, 601, dtype=torch.float64) * control_period
+    v = motion.command(t)[:, :3].clamp(-MAX_LINEAR_VELOCITY, MAX_LINEAR_VELOCITY)
+    a = (v[1:] - v[:-1]).norm(dim=-1) / control_period
+    return float(a[t[1:] > motion.ramp + control_period].max())
+
+
+def dynamic_conditions(tasks: list[str]) -> dict[str, dict]:
+    """What each task recipe sets: object, motion, and the motion's peak accelerations."""
+    import math
+
+    from torchrl_energy.config import load_config
+
+    out = {}
+    for task in tasks:
+        tc = load_config([f"task={task}"]).task
+        motion = tc.motion.build()
+        ob = tc.object
+        amp = None if motion.kind == "mixed" else motion.amplitude
+        out[task] = {
+            "shape": ob.shape,
+            "mass": ob.mass,
+            "friction": ob.friction,
+            "motion": motion.kind,
+            "period": None if motion.kind == "mixed" else motion.period,
+            "amplitude": round(math.degrees(amp), 2) if motion.kind == "y_rotate" else amp,
+            "amplitude_unit": "deg" if motion.kind == "y_rotate" else "m",
+            "peak_acceleration": round(motion.peak_acceleration(), 2),
+            "executed_peak_acceleration": round(executed_peak_acceleration(motion), 2),
+        }
+    return out
+
+
+_MOTION_COLOURS = {"z_lift": "tab:blue", "xz_circle": "tab:orange", "y_rotate": "tab:green",
+                   "mixed": "tab:purple"}  # fmt: skip
+
+
+def _group(c: dict) -> str:
+    return f"{c['shape']} {c['mass']:g} kg" if c["shape"] == "box" else f"{c['shape']}"
+
+
+def plot_dynamic(analysis: dict, path: str) -> None:
+    """Fig. 3 for the dynamic tier: max slip and grasp duration vs F*, one column per object,
+    one line per motion (solid mu 1, dashed mu 0.5)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    conds = analysis["conditions"]
+    groups = list(dict.fromkeys(_group(conds[p["name"]]) for p in analysis["pairs"]))
+    fig, axes = plt.subplots(2, len(groups), figsize=(3.3 * len(groups), 6.2), sharex=True,
+                             squeeze=False)  # fmt: skip
+    for p in analysis["pairs"]:
+        c = conds[p["name"]]
+        j = groups.index(_group(c))
+        f = [t["force"] for t in p["trials"]]
+        style = dict(color=_MOTION_COLOURS[c["motion"]], ls="-" if c["friction"] >= 1 else "--",
+                     marker="o", ms=3, label=f"{c['motion']} mu {c['friction']:g}")  # fmt: skip
+        axes[0, j].plot(f, [max(t["max_slip_mm"], 0.05) for t in p["trials"]], **style)
+        axes[1, j].plot(f, [t["grasp_duration"] for t in p["trials"]], **style)
+    for j, g in enumerate(groups):
+        axes[0, j].set_title(g)
+        axes[0, j].set_yscale("log")
+        axes[0, j].axhline(BAND_SLIP_MM, color="grey", lw=0.8, ls=":")
+        axes[1, j].set_xlabel("fixed grasp force F* (N)")
+        axes[0, j].legend(fontsize=6)
+        for ax in axes[:, j]:
+            ax.grid(alpha=0.3)
+    axes[0, 0].set_ylabel("max slip (mm)")
+    axes[1, 0].set_ylabel("grasp duration (s)")
+    fig.suptitle("Dynamic tier, fixed F*: slippage and grasp duration vs grasp force")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+def dynamic_table(analysis: dict) -> str:
+    """Markdown: one row per pair."""
+    conds = analysis["conditions"]
+    lines = ["| pair | object | motion (period, amplitude) | peak acc. nominal / executed (m/s^2)"
+             " | mu | least hold (N) | greatest fail below (N) | band (N) | band width / edge (N) "
+             "| m~ spread at least hold / 15 N | lead times (s) |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for p in analysis["pairs"]:
+        c = conds[p["name"]]
+        spread = {t["force"]: t["spread"] for t in p["trials"]}
+        at = [spread.get(p["least_hold_force"]), spread.get(DYN_MAX_FORCE)]
+        mo = (
+            c["motion"]
+            if c["period"] is None
+            else (f"{c['motion']} ({c['period']:g} s, {c['amplitude']:g} {c['amplitude_unit']})")
+        )
+        lines.append(
+            f"| {p['name']} | {c['shape']} {c['mass']:g} kg | {mo} | "
+            f"{c['peak_acceleration']:.1f} / {c['executed_peak_acceleration']:.1f} | "
+            f"{c['friction']:g} | {p['least_hold_force']} | {p['greatest_failed_below']} | "
+            f"{', '.join(f'{f:g}' for f in p['band']) or '-'} | {p['band_width']:g} / "
+            f"{p['edge_band_width']:g} | "
+            + " / ".join("-" if s is None else f"{s:.3f}" for s in at)
+            + f" | {', '.join(f'{x:g}' for x in p['lead_times']) or '-'} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def run_dynamic(args) -> dict:
+    start = time.time()
+    out = os.path.join(args.out, "fixed_force_dynamic")
+    os.makedirs(out, exist_ok=True)
+    tasks = list(DYN_QUICK_PAIRS) if args.quick else dynamic_tasks()
+    if args.pairs:
+        tasks = args.pairs.split(",")
+    duration = args.duration or (6.0 if args.quick else 25.0)
+    forces = DYN_QUICK_FORCES if args.quick else None
+    log = os.path.join(out, "trials_quick.jsonl" if args.quick else "trials.jsonl")
+    jobs = [(t, duration, forces, log) for t in tasks]
+    pairs = {}
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for task, trials in zip(tasks, pool.map(_dyn_pair, jobs), strict=True):
+            pairs[task] = trials
+            held = [t["force"] for t in trials if t["held"]]
+            print(f"{task}: least hold {min(held) if held else None} N, "
+                  f"{len(trials)} trials", flush=True)  # fmt: skip
+    analysis = dynamic_analysis(pairs)
+    analysis["conditions"] = dynamic_conditions(tasks)
+    analysis["duration_s"] = duration
+    analysis["quick"] = bool(args.quick)
+    name = "fixed_force_dynamic_quick" if args.quick else "fixed_force_dynamic"
+    with open(os.path.join(args.out, f"{name}.json"), "w") as fh:
+        json.dump(analysis, fh, indent=1)
+    with open(os.path.join(args.out, f"{name}.md"), "w") as fh:
+        fh.write(dynamic_table(analysis))
+    plot_dynamic(analysis, os.path.join(args.out, f"{name}.png"))
+    summary = {
+        "pairs": [
+            {k: p[k] for k in ("name", "least_hold_force", "band_width", "lead_times")}
+            for p in analysis["pairs"]
+        ],  # fmt: skip
+        **{
+            k: analysis[k]
+            for k in (
+                "best_fixed_force",
+                "best_fixed_failed_pairs",
+                "best_fixed_over_2x_pairs",
+                "lead_share_0p5s",
+                "least_hold_span",
+                "pairs_band_ge_1N",
+            )
+        },  # fmt: skip
+        "duration_s": duration,
+        "wall_s": round(time.time() - start, 1),
+    }
+    print(json.dumps(summary))
+    return summary
+
+
+# --- Y-rotate creep (``--tier creep``): slip after 25 s vs F* per physics setting ---
+CREEP_MOTION = {"kind": "y_rotate", "period": 0.37, "amplitude_deg": 10.0}
+CREEP_FORCES = (5.0, 15.0)
+# name -> overrides: scene (SceneConfig fields), opt (MuJoCo options set after the build),
+# geom (fingertip and object geoms: condim, torsional friction), controller (ControllerConfig)
+CREEP_SETTINGS: dict[str, dict] = {
+    "default": {},
+    "solref 0.01 1": {"scene": {"contact_solref": (0.01, 1.0)}},
+    "noslip 30": {"scene": {"noslip_iterations": 30}},
+    "impratio 100": {"scene": {"impratio": 100.0}},
+    "timestep 1 ms": {"scene": {"timestep": 0.001}},
+    "pyramidal cone": {"opt": {"cone": 0}},
+    "condim 3 (no torsional friction)": {"geom": {"condim": 3}},
+    "torsional friction 0.05": {"geom": {"torsion": 0.05}},
+    "base PD bandwidth 20 Hz": {"controller": {"base_bandwidth": 20.0}},
+    "timestep 1 ms + solref 0.002 2": {
+        "scene": {"timestep": 0.001, "contact_solref": (0.002, 2.0)}
+    },
+    "solimp 0.99 0.9999": {"geom": {"solimp": (0.99, 0.9999, 0.001)}},
+}
+
+
+def _creep_trial(args: tuple[str, dict, float, float, float]) -> dict:
+    import math
+
+    import mujoco
+    import torch
+
+    from envs.shadow_hand.controller import ControllerConfig
+    from envs.shadow_hand.env import make_env
+    from envs.shadow_hand.scene import SceneConfig
+    from torchrl_energy.motion import MotionPolicy, NominalMotion
+
+    torch.set_num_threads(1)
+    name, motion_fields, mass, force, duration = args
+    setting = CREEP_SETTINGS[name]
+    motion = NominalMotion(motion_fields["kind"], period=motion_fields["period"],
+                           amplitude=math.radians(motion_fields["amplitude_deg"]))  # fmt: skip
+    kwargs = {"scene": SceneConfig(**setting.get("scene", {}))}
+    if "controller" in setting:
+        kwargs["controller"] = ControllerConfig(**setting["controller"])
+    env = make_env(mass=mass, motion=motion, duration=duration, seed=0, **kwargs)
+    model = env._dm.physics.model.ptr
+    for k, v in setting.get("opt", {}).items():
+        setattr(model.opt, k, v)
+    for i in range(model.ngeom):
+        geom = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, i) or ""
+        if (geom.startswith("robot0:C_") and geom.endswith("distal")) or geom.startswith("object"):
+            if "condim" in setting.get("geom", {}):
+                model.geom_condim[i] = setting["geom"]["condim"]
+            if "torsion" in setting.get("geom", {}):
+                model.geom_friction[i, 1] = setting["geom"]["torsion"]
+            if "solimp" in setting.get("geom", {}):
+                model.geom_solimp[i, :3] = setting["geom"]["solimp"]
+    steps = int(round(duration / env.control_period))
+    policy = MotionPolicy(motion, env.control_period, grasp_force=force)
+    with torch.no_grad():
+        td = env.rollout(steps, policy, break_when_any_done=True)
+    slip = td["next", "privileged", "slip"].squeeze(-1)
+    lost = bool(td["next", "terminated"][-1, 0])
+    return {"setting": name, "motion": motion_fields, "mass": mass, "force": force,
+            "duration": duration, "held": not lost,
+            "grasp_duration": round(len(slip) * env.control_period, 2)
+            if lost else duration, "final_slip_mm": round(float(slip[-1]), 2),
+            "max_slip_mm": round(float(slip.max()), 2)}  # fmt: skip
+
+
+def run_creep(args) -> dict:
+    start = time.time()
+    duration = args.duration or (6.0 if args.quick else 25.0)
+    settings = list(CREEP_SETTINGS)[:2] if args.quick else list(CREEP_SETTINGS)
+    forces = CREEP_FORCES[:1] if args.quick else CREEP_FORCES
+    jobs = [(s, CREEP_MOTION, 0.9, f, duration) for s in settings for f in forces]
+    # rows already measured (same setting, motion, force, duration) are reused
+    os.makedirs(os.path.join(args.out, "fixed_force_creep"), exist_ok=True)
+    log = os.path.join(args.out, "fixed_force_creep", "rows_quick.jsonl" if args.quick
+                       else "rows.jsonl")  # fmt: skip
+    done = {}
+    if os.path.exists(log):
+        with open(log) as fh:
+            for line in fh:
+                r = json.loads(line)
+                done[(r["setting"], json.dumps(r["motion"]), r["force"], r["duration"])] = r
+    key = lambda j: (j[0], json.dumps(j[1]), j[3], j[4])  # noqa: E731
+    todo = [j for j in jobs if key(j) not in done]
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for j, r in zip(todo, pool.map(_creep_trial, todo), strict=True):
+            done[key(j)] = r
+            with open(log, "a") as fh:
+                fh.write(json.dumps(r) + "\n")
+    rows = [done[key(j)] for j in jobs]
+    result = {"motion": CREEP_MOTION, "mass": 0.9, "duration_s": duration, "rows": rows}
+    name = "fixed_force_creep_quick" if args.quick else "fixed_force_creep"
+    with open(os.path.join(args.out, f"{name}.json"), "w") as fh:
+        json.dump(result, fh, indent=1)
+    with open(os.path.join(args.out, f"{name}.md"), "w") as fh:
+        fh.write(creep_table(result))
+    summary = {"creep_mm": {s: [r["final_slip_mm"] for r in rows if r["setting"] == s]
+                            for s in settings}, "forces": list(forces),
+               "wall_s": round(time.time() - start, 1)}  # fmt: skip
+    print(json.dumps(summary))
+    return summary
+
+
+def creep_table(result: dict) -> str:
+    forces = sorted({r["force"] for r in result["rows"]})
+    lines = ["| setting | " + " | ".join(f"slip at {f:g} N (mm)" for f in forces) + " |",
+             "|---|" + "---|" * len(forces)]  # fmt: skip
+    for s in dict.fromkeys(r["setting"] for r in result["rows"]):
+        cells = []
+        for f in forces:
+            r = next(r for r in result["rows"] if r["setting"] == s and r["force"] == f)
+            if r["final_slip_mm"] > 1000:  # the object flew off: the simulation went unstable
+                cells.append(f"unstable (lost at {r['grasp_duration']:g} s)")
+                continue
+            cells.append(f"{r['final_slip_mm']:.1f}" + ("" if r["held"]
+                         else f" (lost at {r['grasp_duration']:g} s)"))  # fmt: skip
+        lines.append(f"| {s} | " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="coarse grid, short trials")
     parser.add_argument("--duration", type=float, default=None, help="trial length, s")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="benchmarks/out")
+    parser.add_argument(
+        "--tier",
+        choices=("default", "dynamic", "creep"),
+        default="default",
+        help="default: 3 masses x 3 motions; dynamic: recipes/task/dyn_*.yaml; creep: Y-rotate "
+        "creep vs F* per physics setting",
+    )
+    parser.add_argument("--pairs", default=None, help="--tier dynamic: these tasks (comma list)")
     args = parser.parse_args(argv)
+    if args.tier == "dynamic":
+        return run_dynamic(args)
+    if args.tier == "creep":
+        return run_creep(args)
     duration = args.duration or (6.0 if args.quick else 25.0)
     forces = QUICK_FORCES if args.quick else FORCES
     os.makedirs(args.out, exist_ok=True)

@@ -116,6 +116,7 @@ def collect(out: Path, data: Path) -> dict:
     if comp:
         (data / "comparison_runs.json").write_text(json.dumps({"runs": comp}))
         found["comparison_runs"] = sum(len(r) for m in comp.values() for r in m.values())
+    found.update(collect_dynamic(out, data))
     return found
 
 
@@ -457,6 +458,89 @@ def render_learning(data: Path) -> str:
     return "\n".join(lines)
 
 
+# --- the dynamic tier's fixed-force analysis (benchmarks/fixed_force.py --tier dynamic/creep) ---
+DYNAMIC_FILES = {"fixed_force_dynamic": "python benchmarks/fixed_force.py --tier dynamic",
+                 "fixed_force_creep": "python benchmarks/fixed_force.py --tier creep"}  # fmt: skip
+
+
+def collect_dynamic(out: Path, data: Path) -> dict:
+    """benchmarks/out/fixed_force_{dynamic,creep}.json -> docs/data/, with command and machine."""
+    found = {}
+    for name, command in DYNAMIC_FILES.items():
+        src = out / f"{name}.json"
+        if src.exists():
+            record = {"command": command, "date": datetime.date.today().isoformat(),
+                      "machine": machine(), "result": json.loads(src.read_text())}  # fmt: skip
+            (data / f"{name}.json").write_text(json.dumps(record, indent=1))
+            found[name] = True
+    return found
+
+
+def render_fixed_force_dynamic(data: Path, docs: Path) -> str:
+    import fixed_force
+
+    rec = json.loads((data / "fixed_force_dynamic.json").read_text())
+    res = rec["result"]
+    fixed_force.plot_dynamic(res, str(docs / "fixed_force_dynamic.png"))
+    pairs = res["pairs"]
+    leasts = {p["name"]: p["least_hold_force"] for p in pairs if p["least_hold_force"]}
+    lo, hi = min(leasts, key=leasts.get), max(leasts, key=leasts.get)
+    wide = [p["name"] for p in pairs if p["band_width"] >= 1.0]
+    leads = sorted(x for p in pairs for x in p["lead_times"])
+    warned = [r for p in pairs for r in p["lead_detail"] if r["warned"]]
+    best = res["best_fixed_force"]
+    failed, over = res["best_fixed_failed_pairs"], res["best_fixed_over_2x_pairs"]
+    none_hold = [p["name"] for p in pairs if p["least_hold_force"] is None]
+    q = (lambda k: leads[min(len(leads) - 1, int(k * len(leads)))]) if leads else None
+    lines = [fixed_force.dynamic_table(res).rstrip(), "",
+             f"Source: `{rec['command']}`, {rec['machine']}, {rec['date']}; "
+             f"{sum(len(p['trials']) for p in pairs)} trials of {res['duration_s']:g} s.", "",
+             "| headroom target | measured | met |", "|---|---|---|",
+             f"| least holding forces span >= 3x | {res['least_hold_span']}x ({leasts[lo]:g} N "
+             f"{lo} to {leasts[hi]:g} N {hi}) | {'yes' if res['least_hold_span'] >= 3 else 'no'} |",
+             f"| >= 4 pairs with a partial-slip band >= 1 N wide | {len(wide)} "
+             f"({', '.join(wide) or '-'}); failing side alone (edge band): "
+             f"{res['pairs_edge_band_ge_1N']} | {'yes' if len(wide) >= 4 else 'no'} |",
+             f"| best single fixed force fails a pair, or uses >= 2x the least holding force on "
+             f">= 3 pairs | {best:g} N (mean grasp duration "
+             f"{res['best_fixed_mean_duration']:g} s): "
+             f"fails {len(failed)} ({', '.join(failed) or '-'}), >= 2x on {len(over)} | "
+             f"{'yes' if failed or len(over) >= 3 else 'no'} |",
+             "", f"Energy-signal lead times ({len(leads)} trials lost after >= 5 s"
+             + (f"; {len(warned)} with a residual above the threshold before the loss" if leads
+                else "") + "): "
+             + (f"min {leads[0]:g} s, quartiles {q(0.25):g} / {q(0.5):g} / {q(0.75):g} s, max "
+                f"{leads[-1]:g} s; share with a lead >= 0.5 s: {res['lead_share_0p5s']:.0%} "
+                "(target 70%)." if leads else "none.")]  # fmt: skip
+    if leads:
+        alarm, held = res["held_trials_with_alarm"]
+        late_alarm, _ = res["held_trials_with_alarm_after_warmup"]
+        lines += ["", f"The same rule on the held trials: {alarm} of {held} also have a step above "
+                  f"their pair's threshold (a false alarm by the rule). The residual stays above "
+                  f"the threshold for >= 0.5 s right up to the loss in "
+                  f"{res['final_run_share_0p5s']:.0%} of the lost trials. Leaving out the first "
+                  f"{fixed_force.LEAD_WARMUP_S:g} s of every trial (threshold and alarm): share "
+                  f"with a lead >= 0.5 s {res['lead_share_0p5s_after_warmup']:.0%}, false alarms "
+                  f"on {late_alarm} of {held} held trials."]  # fmt: skip
+    if none_hold:
+        lines += ["", f"No force up to 15 N held 25 s: {', '.join(none_hold)}."]
+    lines += ["", "![dynamic tier, fixed force](fixed_force_dynamic.png)"]
+    return "\n".join(lines)
+
+
+def render_fixed_force_creep(data: Path) -> str:
+    import fixed_force
+
+    rec = json.loads((data / "fixed_force_creep.json").read_text())
+    res = rec["result"]
+    m = res["motion"]
+    return "\n".join([
+        f"0.9 kg box, {m['kind']} {m['amplitude_deg']:g} deg at {m['period']:g} s, friction 1, "
+        f"{res['duration_s']:g} s trials: object displacement in the hand at the end (mm).", "",
+        fixed_force.creep_table(res).rstrip(), "",
+        f"Source: `{rec['command']}`, {rec['machine']}, {rec['date']}."])  # fmt: skip
+
+
 def replace_block(text: str, key: str, body: str) -> str:
     pattern = re.compile(
         rf"(<!-- BEGIN generated:{key} -->\n).*?(<!-- END generated:{key} -->)", re.S
@@ -479,8 +563,12 @@ def render(data: Path, results: Path) -> list[str]:
         "hardware": lambda: render_hardware(data),
         "study": lambda: render_study(data, results.parent),
         "comparison": lambda: render_comparison(data),
+        "fixed_force_dynamic": lambda: render_fixed_force_dynamic(data, results.parent),
+        "fixed_force_creep": lambda: render_fixed_force_creep(data),
     }
-    needs = {"study": "study_runs.json", "comparison": "comparison_runs.json"}
+    needs = {"study": "study_runs.json", "comparison": "comparison_runs.json",
+             "fixed_force_dynamic": "fixed_force_dynamic.json",
+             "fixed_force_creep": "fixed_force_creep.json"}  # fmt: skip
     needs.update({k: f"bench/{k}.json" for k in ("sim_speed", "mass_estimate", "model",
                                                   "planner", "learning")})  # fmt: skip
     for key, fn in renderers.items():
