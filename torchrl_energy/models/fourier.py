@@ -52,6 +52,29 @@ class FourierGaussianModel(TensorDictModuleBase):
         state_key, action_key: inputs; ``next_state_key``: training target and output mean;
         ``var_key`` / ``epistemic_key`` / ``aleatoric_key``: output variances (diagonal).
         lengthscale, signal_std, noise_std: initial hyperparameters (standardised units).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_energy.models import FourierGaussianModel
+        >>> g = torch.Generator().manual_seed(0)
+        >>> x = torch.rand(64, 10, generator=g, dtype=torch.float64)  # energy states
+        >>> u = torch.rand(64, 7, generator=g, dtype=torch.float64)  # [v_C, omega_C, F*]
+        >>> x_next = x + 0.1 * u[:, 6:]  # every state entry grows with the force
+        >>> data = TensorDict(
+        ...     energy={"state": x}, action=u, next={"energy": {"state": x_next}}, batch_size=[64]
+        ... )
+        >>> model = FourierGaussianModel(state_dim=10, action_dim=7, num_features=32, seed=0)
+        >>> model.fit(data, iterations=10)["points"]  # hyperparameters by marginal likelihood
+        64
+        >>> out = model(data[:5].exclude("next"))  # writes the next-state mean and variances
+        >>> out["next", "energy", "state"].shape, out["next", "energy", "state_var"].shape
+        (torch.Size([5, 10]), torch.Size([5, 10]))
+        >>> mean, epistemic, aleatoric = model.predict(x[:5], u[:5])
+        >>> bool((mean - x_next[:5]).abs().max() < 0.05), bool((epistemic > 0).all())
+        (True, True)
+        >>> model.sample_weights(4).shape  # posterior weight samples (particles): [P, D, M]
+        torch.Size([4, 10, 32])
     """
 
     def __init__(

@@ -53,7 +53,42 @@ class _ImaginedStep(nn.Module):
 
 
 class EnergyModelEnv(ModelBasedEnvBase):
-    """Imagined grasp-force env over a :class:`FourierGaussianModel` (see the module docstring)."""
+    """Imagined grasp-force env over a :class:`FourierGaussianModel` (see the module docstring).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_energy.models import FourierGaussianModel
+        >>> from torchrl_energy.models.model_env import EnergyModelEnv
+        >>> from torchrl_energy.motion import NominalMotion
+        >>> from torchrl_energy.transforms import MassFluctuationCost
+        >>> g = torch.Generator().manual_seed(0)
+        >>> x = torch.rand(64, 10, generator=g, dtype=torch.float64)
+        >>> u = torch.rand(64, 7, generator=g, dtype=torch.float64)
+        >>> data = TensorDict(
+        ...     energy={"state": x}, action=u, next={"energy": {"state": x + 0.1 * u[:, 6:]}},
+        ...     batch_size=[64],
+        ... )
+        >>> model = FourierGaussianModel(num_features=32, seed=0)
+        >>> _ = model.fit(data, optimize=False)
+        >>> cost = MassFluctuationCost(energy_scale=0.5)
+        >>> env = EnergyModelEnv(model, NominalMotion("z_lift"), cost, force_bounds=(0.0, 15.0))
+        >>> env.action_spec.shape  # a normalised force in [-1, 1]
+        torch.Size([1])
+        >>> env.force_from_action(torch.tensor([-1.0, 0.0, 1.0]))  # N
+        tensor([ 0.0000,  7.5000, 15.0000])
+        >>> start = env.reset(TensorDict(energy={"mass_reference": torch.ones(1)}))  # kg
+        >>> traj = env.rollout(
+        ...     4, policy=lambda td: td.set("action", torch.zeros(1)), auto_reset=False,
+        ...     tensordict=start,
+        ... )
+        >>> traj["next", "energy", "state"].shape, traj["next", "reward"].shape
+        (torch.Size([4, 10]), torch.Size([4, 1]))
+        >>> traj["next", "time"].squeeze(-1)  # s: imagined control periods of 0.1 s
+        tensor([0.1000, 0.2000, 0.3000, 0.4000])
+        >>> bool((traj["next", "reward"] <= 0).all())  # minus the expected cost
+        True
+    """
 
     def __init__(
         self,
