@@ -66,7 +66,15 @@ MIXED_COVER = 60.0
 
 @dataclasses.dataclass
 class MotionState:
-    """Centroid kinematics at query times ``[*T]`` (world frame, z up)."""
+    """Centroid kinematics at query times ``[*T]`` (world frame, z up).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_energy.motion import NominalMotion
+        >>> st = NominalMotion("xz_circle").state(torch.linspace(0.0, 2.0, 5))  # t, s
+        >>> st.position.shape, st.velocity.shape, st.angular_velocity.shape
+        (torch.Size([5, 3]), torch.Size([5, 3]), torch.Size([5, 3]))
+    """
 
     position: torch.Tensor  # [*T, 3] C(t) - C(0), m
     velocity: torch.Tensor  # [*T, 3] m/s
@@ -84,6 +92,15 @@ class MotionSegment:
         period: s, > 0; None: ``DEFAULT_PERIOD[kind]``.
         amplitude: m (z_lift, xz_circle) or rad (y_rotate), >= 0; None: ``DEFAULT_AMPLITUDE``.
         cycles: whole periods, >= 1 (the segment lasts ``cycles * period + ramp`` s).
+
+    Examples:
+        >>> from torchrl_energy.motion import MotionSegment, NominalMotion
+        >>> MotionSegment("xz_circle", cycles=2)  # period and amplitude default per kind
+        MotionSegment(kind='xz_circle', period=0.7, amplitude=0.04, cycles=2)
+        >>> schedule = [MotionSegment("z_lift", cycles=2), {"kind": "xz_circle"}]  # dicts work too
+        >>> mixed = NominalMotion("mixed", ramp=0.8, schedule=schedule)
+        >>> mixed.switch_times  # s: 2 x 0.8 + 0.8, then 4 x 0.7 + 0.8 more
+        tensor([2.4000, 6.0000], dtype=torch.float64)
     """
 
     kind: str = "z_lift"
@@ -128,6 +145,20 @@ class NominalMotion:
             cycles, at least ``ramp / period`` of them).
         speed_range: ``mixed`` only: a generated segment runs at ``DEFAULT_PERIOD[kind] / v``
             with v uniform in this range (1: the default speed, 2: twice as fast).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_energy.motion import NominalMotion
+        >>> motion = NominalMotion("z_lift")  # 4 cm at 0.8 s, phase ramp 0.8 s
+        >>> motion.amplitude, motion.period, round(motion.peak_acceleration(), 2)  # m, s, m/s^2
+        (0.04, 0.8, 2.47)
+        >>> t = torch.tensor([0.0, 0.8, 1.2])  # s: at rest, the top, back at the start
+        >>> motion.state(t).position[:, 2].round(decimals=4)  # m
+        tensor([0.0000, 0.0800, 0.0000], dtype=torch.float64)
+        >>> motion.command(t).shape  # u[..., :6] = [v_C, omega_C]
+        torch.Size([3, 6])
+        >>> NominalMotion("mixed", seed=0).schedule[0].kind  # generated: z_lift, xz_circle, ...
+        'z_lift'
     """
 
     kind: str = "z_lift"
@@ -352,6 +383,19 @@ class MotionPolicy(TensorDictModuleBase):
     ``action`` ``[*B, 7]`` = [v_C, omega_C] at the end of the next control period and
     ``grasp_force`` in the last entry (the fixed-force baseline; a planner downstream in a
     ``TensorDictSequential`` overwrites ``action[..., 6]``).
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_energy.motion import MotionPolicy, NominalMotion
+        >>> policy = MotionPolicy(NominalMotion("xz_circle"), control_period=0.1, grasp_force=4.0)
+        >>> times = torch.linspace(0.0, 0.1, 5).expand(2, 5)  # s, the last window's samples
+        >>> td = policy(TensorDict(tactile={"time": times}, batch_size=[2]))
+        >>> td["action"].shape
+        torch.Size([2, 7])
+        >>> td["action"]  # [v_C, omega_C] at t = 0.2 s, then F* = 4 N
+        tensor([[0.0558, 0.0000, 0.0055, 0.0000, 0.0000, 0.0000, 4.0000],
+                [0.0558, 0.0000, 0.0055, 0.0000, 0.0000, 0.0000, 4.0000]])
     """
 
     def __init__(
