@@ -29,7 +29,7 @@ def steady_state(force: torch.Tensor) -> torch.Tensor:
 
 
 @pytest.fixture(scope="module")
-def model():
+def transitions():
     g = torch.Generator().manual_seed(0)
     n = 800
     prev_force = 15 * torch.rand(n, generator=g, dtype=torch.float64)
@@ -38,9 +38,13 @@ def model():
     u[:, :6] = MOTION.command(3 * torch.rand(n, generator=g, dtype=torch.float64))
     u[:, 6] = 15 * torch.rand(n, generator=g, dtype=torch.float64)
     xn = steady_state(u[:, 6]) + 1e-4 * torch.randn(n, 10, generator=g, dtype=torch.float64)
-    td = TensorDict({"energy": {"state": x}, "action": u, "next": {"energy": {"state": xn}}}, [n])
+    return TensorDict({"energy": {"state": x}, "action": u, "next": {"energy": {"state": xn}}}, [n])
+
+
+@pytest.fixture(scope="module")
+def model(transitions):
     mdl = FourierGaussianModel(num_features=128)
-    mdl.fit(td, iterations=100)
+    mdl.fit(transitions, iterations=100)
     return mdl
 
 
@@ -123,14 +127,20 @@ def test_particle_rollouts_equal_the_models_own_prediction_chained(model, batch)
     torch.testing.assert_close(got, want, rtol=1e-9, atol=1e-9)
 
 
-def test_forces_stay_inside_the_bounds(model):
-    for method in ("cem", "gradient"):
-        planner = PMPC(model, COST, MOTION, method=method, force_bounds=(6.5, 9.0), init_std=50.0)
-        out = planner(state_td((4,)))
-        force, plan = out["action"][:, 6], out["planner", "plan"]
-        assert ((force >= 6.5) & (force <= 9.0)).all()
-        assert ((plan >= 6.5) & (plan <= 9.0)).all()
-        assert force.shape == (4,)
+@pytest.mark.parametrize("method", ["cem", "gradient"])
+@pytest.mark.parametrize("bounds, active", [((6.5, 9.0), 6.5), ((1.0, 3.0), 3.0)])
+def test_an_optimum_outside_the_bounds_gives_the_nearest_bound(model, method, bounds, active):
+    """The objective falls towards its optimum (~5 N, see the brute force above) and rises past
+    it, so the constrained optimum over an interval that excludes it is the bound nearest to it:
+    exactly, for every batch element and every step of the plan (a check that F* merely lies
+    inside the bounds is what the final clamp guarantees whatever the optimiser does)."""
+    planner = PMPC(model, COST, MOTION, method=method, force_bounds=bounds, init_std=50.0,
+                   max_force_change=None)  # fmt: skip
+    out = planner(state_td((4,)))
+    assert not out["planner", "fallback"].any()
+    want = torch.full((4, 10), active)
+    torch.testing.assert_close(out["action"][:, 6], want[:, 0], atol=1e-4, rtol=0)
+    torch.testing.assert_close(out["planner", "plan"], want, atol=1e-4, rtol=0)
 
 
 def test_nan_model_falls_back_to_the_last_safe_force(model):
@@ -189,19 +199,119 @@ def test_planner_in_env_rollout_with_warm_start_in_the_tensordict():
 def test_force_rate_limit_bounds_the_change_per_step(model):
     planner = PMPC(model, COST, MOTION, initial_force=12.0, max_force_change=1.5)
     out = planner(state_td())  # the optimum (~5 N) is far below: it may only step down 1.5 N
-    assert 10.5 - 1e-5 <= out["action"][6].item() < 10.8  # at (or just above) the rate limit
-    steps = torch.diff(torch.cat([torch.tensor([12.0]), out["planner", "plan"]]))
-    assert (steps.abs() <= 1.5 + 1e-5).all()
+    # the constrained optimum is the limit itself, and a constant plan (knots=1) is bound by its
+    # first step's limit: 12 - 1.5 everywhere
+    assert out["action"][6].item() == pytest.approx(10.5, abs=1e-5)
+    torch.testing.assert_close(out["planner", "plan"], torch.full((10,), 10.5), atol=1e-5, rtol=0)
+
+
+def closed_loop(planner, steps: int) -> list[float]:
+    """Forces of ``steps`` planning calls, each warm-started from the previous call's plan (what
+    the primer carries from step to step in an env)."""
+    td, forces = state_td(), []
+    for _ in range(steps):
+        out = planner(td.clone())
+        forces.append(out["action"][6].item())
+        td["planner", "plan"] = out["planner", "plan"]
+        td["planner", "has_plan"] = out["planner", "has_plan"]
+    return forces
 
 
 @pytest.mark.parametrize("method", ["cem", "gradient"])
-def test_moment_matched_uncertainty_plans_inside_the_bounds(model, method):
+def test_force_rises_by_max_force_change_but_falls_by_max_force_decrease(model, method):
+    """Squeeze fast, release slowly: from 12 N, far above the optimum (~5 N), F* falls by exactly
+    max_force_decrease = 0.5 N a step; from 1 N, far below it, it rises by max_force_change =
+    2 N a step until it is within 2 N of the optimum."""
+    kw = dict(method=method, max_force_change=2.0, max_force_decrease=0.5, gradient_steps=10)
+    down = closed_loop(PMPC(model, COST, MOTION, initial_force=12.0, **kw), 4)
+    assert down == pytest.approx([11.5, 11.0, 10.5, 10.0], abs=1e-4)
+    up = closed_loop(PMPC(model, COST, MOTION, initial_force=1.0, **kw), 2)
+    assert up == pytest.approx([3.0, 5.0], abs=1e-4)
+    # and a plan's own steps stay inside the cumulative limits around the force applied last
+    out = PMPC(model, COST, MOTION, initial_force=12.0, knots=None, **kw)(state_td())
+    plan = out["planner", "plan"].double()
+    h = torch.arange(1, 11, dtype=torch.float64)
+    assert (plan >= 12.0 - 0.5 * h - 1e-5).all()
+    assert plan[0].item() == pytest.approx(11.5, abs=1e-4)  # the first step at its limit
+
+
+@pytest.mark.parametrize("method", ["cem", "gradient"])
+def test_moment_matched_uncertainty_finds_the_optimum_of_its_objective(model, method):
     planner = PMPC(
         model, COST, MOTION, method=method, uncertainty="moments", horizon=3,
-        candidates=8, elites=2, iterations=2, gradient_steps=2, force_bounds=(2.0, 12.0),
-        initial_force=8.0,
+        candidates=32, elites=4, iterations=6, gradient_steps=40, learning_rate=0.3,
+        force_bounds=(2.0, 12.0), initial_force=8.0, max_force_change=None,
     )  # fmt: skip
-    out = planner(state_td())
+    # brute force over constant forces on the exact moment-matched expected cost
+    grid = torch.linspace(2.0, 12.0, 201, dtype=torch.float64)
+    td = state_td()
+    velocity = planner._horizon_inputs(torch.zeros(()))
+    costs = planner.sequence_cost(
+        td["energy", "state"], td["energy", "mass_reference"], velocity,
+        grid[:, None].expand(-1, planner.horizon),
+    )  # fmt: skip
+    best = grid[costs.argmin()].item()
+    assert 3.0 < best < 11.0  # interior: the bounds play no part
+    out = planner(td)
     assert not out["planner", "fallback"].item()
-    assert 2.0 <= out["action"][6].item() <= 12.0
-    assert torch.isfinite(out["planner", "expected_cost"]).all()
+    assert out["action"][6].item() == pytest.approx(best, abs=0.15)
+    # within 1% of the best constant force's cost (40 Adam steps stop 0.3% above it)
+    assert out["planner", "expected_cost"].item() <= costs.min().item() * 1.01
+
+
+@pytest.mark.parametrize("method", ["cem", "gradient"])
+def test_knots_give_a_piecewise_linear_plan_through_the_knot_values(model, method):
+    """knots=4 over H=10: knots at steps 0, 3, 6, 9 (evenly spaced, the first and the last), the
+    plan linear between them; the emitted force is the plan's first step, i.e. the first knot."""
+    planner = PMPC(model, COST, MOTION, method=method, knots=4, initial_force=8.0,
+                   max_force_change=2.0, gradient_steps=5)  # fmt: skip
+    assert planner.knot_index == [0, 3, 6, 9]
+    out = planner(state_td())
+    plan = out["planner", "plan"].double()
+    knots = plan[[0, 3, 6, 9]]
+    steps = torch.arange(10, dtype=torch.float64)
+    segment = torch.clamp((steps / 3).floor().long(), max=2)  # step 9 closes the last segment
+    frac = steps / 3 - segment
+    want = knots[segment] * (1 - frac) + knots[segment + 1] * frac
+    torch.testing.assert_close(plan, want, atol=1e-5, rtol=0)
+    assert out["action"][6].item() == plan[0].item()
+    # the knots are free: this plan is not a constant one
+    assert (knots.max() - knots.min()).item() > 0.01
+    # one knot: a constant plan
+    flat = PMPC(model, COST, MOTION, method=method, knots=1, initial_force=8.0)(state_td())
+    assert torch.equal(flat["planner", "plan"], flat["planner", "plan"][:1].expand(10))
+
+
+@pytest.fixture(scope="module")
+def uncertain_model(model, transitions):
+    """The same kernel, its posterior on the transitions with F* >= 6 N only: below 6 N it has
+    seen no slip at all, its mean reverts to the average change (an optimistic slip) and its
+    weight samples disagree."""
+    mdl = copy.deepcopy(model)
+    mdl.fit(transitions[transitions["action"][:, 6] >= 6.0], optimize=False, refit_scalers=False)
+    return mdl
+
+
+def test_risk_averse_planning_pays_for_force_where_the_model_is_sure(uncertain_model, monkeypatch):
+    """risk = 0 trusts the optimistic mean below 6 N (where the true optimum, ~5 N, also lies);
+    risk = 1 (mean + 1 std of the total cost over particles) plans a force where the data are.
+    Each equals the brute-force optimum of its own objective over the same 32 particles."""
+    mdl = uncertain_model
+    weights = mdl.sample_weights(32, generator=torch.Generator().manual_seed(3))
+    monkeypatch.setattr(mdl, "sample_weights", lambda num, generator=None: weights[:num])
+    td = state_td()
+    grid = torch.linspace(0.5, 15.0, 291, dtype=torch.float64)
+    found = {}
+    for risk in (0.0, 1.0):
+        planner = PMPC(mdl, COST, MOTION, risk=risk, particles=32, candidates=64, iterations=6,
+                       initial_force=8.0, max_force_change=None)  # fmt: skip
+        costs = planner.sequence_cost(
+            td["energy", "state"], td["energy", "mass_reference"],
+            planner._horizon_inputs(torch.zeros(())), grid[:, None].expand(-1, 10), weights,
+        )  # fmt: skip
+        out = planner(td.clone())
+        found[risk] = out["action"][6].item()
+        # the planner's force is (as good as) the best constant force of its objective
+        assert out["planner", "expected_cost"].item() <= costs.min().item() * 1.01, risk
+    assert found[0.0] < 6.0 <= found[1.0], found
+    assert found[1.0] - found[0.0] > 2.0, found
