@@ -35,7 +35,20 @@ def _set_force(td: TensorDictBase, key: NestedKey, index: int, force: torch.Tens
 
 
 class FixedForce(TensorDictModuleBase):
-    """Writes a constant F* into ``action[..., force_index]``."""
+    """Writes a constant F* into ``action[..., force_index]``.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from tensordict.nn import TensorDictSequential
+        >>> from torchrl_energy.baselines import FixedForce
+        >>> from torchrl_energy.motion import MotionPolicy, NominalMotion
+        >>> policy = TensorDictSequential(MotionPolicy(NominalMotion("z_lift")), FixedForce(5.0))
+        >>> td = TensorDict(tactile={"time": torch.tensor([[0.4], [1.3], [2.6]])}, batch_size=[3])
+        >>> action = policy(td)["action"]  # the motion's velocities, then F*
+        >>> action.shape, action[:, 6]
+        (torch.Size([3, 7]), tensor([5., 5., 5.]))
+    """
 
     def __init__(self, force: float, action_key: NestedKey = "action", force_index: int = 6):
         super().__init__()
@@ -63,6 +76,25 @@ class FeedbackCtrl(TensorDictModuleBase):
         gain: K, N per unit relative deviation.
         max_deviation: cap on d (a single wild estimate cannot command the maximum force).
         min_force, max_force: bounds of F*, N.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_energy.baselines import FeedbackCtrl
+        >>> ctrl = FeedbackCtrl(base_force=3.0, gain=10.0, max_deviation=0.5)
+        >>> td = TensorDict(
+        ...     energy={
+        ...         "mass": torch.tensor([[1.1], [2.0], [1.0], [5.0]]),  # m~, kg
+        ...         "mass_reference": torch.tensor([[1.0], [1.0], [0.0], [1.0]]),  # none in row 2
+        ...         "valid": torch.tensor([[True], [True], [True], [False]]),
+        ...     },
+        ...     action=torch.zeros(4, 7),
+        ...     batch_size=[4],
+        ... )
+        >>> ctrl.deviation(td)  # guarded: capped at 0.5, 0 without a reference or a valid step
+        tensor([0.1000, 0.5000, 0.0000, 0.0000])
+        >>> ctrl(td)["action"][:, 6]  # F* = 3 + 10 d, N
+        tensor([4., 8., 3., 3.])
     """
 
     def __init__(
@@ -116,6 +148,19 @@ class RandomForce(TensorDictModuleBase):
     Stateless and reproducible: the value of period k = floor(t / hold) is drawn from a generator
     seeded with (seed, k), t read from ``time_key`` (the last tactile sample time), so it works
     batched, in parallel envs and after resets without carried state.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_energy.baselines import RandomForce
+        >>> policy = RandomForce(low=2.0, high=10.0, hold=1.0, seed=0)
+        >>> td = TensorDict(
+        ...     tactile={"time": torch.tensor([[0.2], [0.9], [1.5]])},  # s, last sample
+        ...     action=torch.zeros(3, 7),
+        ...     batch_size=[3],
+        ... )
+        >>> policy(td)["action"][:, 6]  # one value per 1 s hold period, in [2, 10] N
+        tensor([5.9701, 5.9701, 8.0611])
     """
 
     def __init__(
