@@ -83,6 +83,44 @@ class PMPC(TensorDictModuleBase):
             ``reference [*B, 1] -> (C [*B, J, D], b [*B, J])`` giving a per-step state cost
             sum_j (C_j x - b_j)^2 / s^2 (s = ``cost.energy_scale``) for the observed-state
             baselines; no mass reference is needed then.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_energy.models import FourierGaussianModel
+        >>> from torchrl_energy.motion import NominalMotion
+        >>> from torchrl_energy.planners import PMPC
+        >>> from torchrl_energy.transforms import MassFluctuationCost
+        >>> g = torch.Generator().manual_seed(0)
+        >>> x = torch.rand(64, 10, generator=g, dtype=torch.float64)
+        >>> u = torch.rand(64, 7, generator=g, dtype=torch.float64) * torch.tensor([1.0] * 6 + [15])
+        >>> data = TensorDict(
+        ...     energy={"state": x}, action=u, next={"energy": {"state": x + 0.01 * u[:, 6:]}},
+        ...     batch_size=[64],
+        ... )
+        >>> model = FourierGaussianModel(num_features=32, seed=0)
+        >>> _ = model.fit(data, optimize=False)
+        >>> planner = PMPC(
+        ...     model, MassFluctuationCost(energy_scale=0.5, effort_weight=0.1),
+        ...     NominalMotion("z_lift"), horizon=5, force_bounds=(2.0, 12.0), particles=4,
+        ...     candidates=16, elites=4, iterations=2, max_force_change=2.0, initial_force=6.0,
+        ... )
+        >>> td = TensorDict(
+        ...     energy={"state": x[:2].float(), "mass_reference": torch.tensor([[1.0], [0.0]])},
+        ...     tactile={"time": torch.linspace(0.0, 0.1, 5).expand(2, 5)},  # s
+        ...     action=torch.zeros(2, 7),  # a MotionPolicy before it writes action[..., :6]
+        ...     batch_size=[2],
+        ... )
+        >>> out = planner(td)
+        >>> out["action"].shape, out["planner", "plan"].shape  # plan: the warm start, [H]
+        (torch.Size([2, 7]), torch.Size([2, 5]))
+        >>> force = out["action"][:, 6]  # F*, N
+        >>> bool(((force >= 2.0) & (force <= 12.0)).all())  # always inside force_bounds
+        True
+        >>> force  # row 0: at most 2 N from the initial 6 N; row 1: no mass reference yet
+        tensor([8., 6.])
+        >>> out["planner", "fallback"].squeeze(-1)  # row 1 kept the safe force
+        tensor([False,  True])
     """
 
     def __init__(
