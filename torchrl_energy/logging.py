@@ -31,7 +31,43 @@ def _rr():
 
 
 class RunRecorder:
-    """Streams the trials of a learning run into a rerun recording (see the module docstring)."""
+    """Streams the trials of a learning run into a rerun recording (see the module docstring).
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_energy.logging import RunRecorder
+        >>> T, W, F = 3, 4, 2  # control steps, samples per window, fingertips
+        >>> times = 0.1 * torch.arange(1.0, T + 1)[:, None] + torch.linspace(-0.075, 0.0, W)  # s
+        >>> traj = TensorDict(  # the keys a trial's trajectory carries (no ground truth here)
+        ...     action=torch.full((T, 7), 5.0),  # F* = 5 N
+        ...     next={
+        ...         "energy": {
+        ...             "mass": torch.full((T, 1), 0.5),  # kg
+        ...             "mass_reference": torch.full((T, 1), 0.5),
+        ...             "valid": torch.ones(T, 1, dtype=torch.bool),
+        ...             "applied_power": torch.zeros(T, 3),  # J per step
+        ...             "retained_power": torch.zeros(T, 4),  # J/kg per step
+        ...         },
+        ...         "tactile": {
+        ...             "time": times,
+        ...             "position": torch.zeros(T, W, F, 3),  # m
+        ...             "force": torch.zeros(T, W, F, 3),  # N
+        ...         },
+        ...     },
+        ...     batch_size=[T],
+        ... )
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     rec = RunRecorder(Path(tmp) / "recording.rrd")
+        ...     rec.log_trial(traj, {"trial": 0, "grasp_duration": 0.3, "mean_force": 5.0}, t0=0.0)
+        ...     rec.close()
+        ...     rec = RunRecorder(Path(tmp) / "recording.rrd", resume=True)  # keeps the first file
+        ...     rec.close()
+        ...     sorted(f.name for f in Path(tmp).iterdir())
+        ['recording.1.rrd', 'recording.rrd']
+    """
 
     def __init__(self, path: str | Path, resume: bool = False):
         rr = _rr()
@@ -158,7 +194,24 @@ def summary_text(metrics: list[dict], target: float) -> str:
 
 
 class RerunLogger(Logger):
-    """torchrl ``Logger`` writing to a rerun recording (``<log_dir>/<exp_name>.rrd``)."""
+    """torchrl ``Logger`` writing to a rerun recording (``<log_dir>/<exp_name>.rrd``).
+
+    Examples:
+        >>> import tempfile
+        >>> from pathlib import Path
+        >>> import torch
+        >>> from torchrl_energy.logging import RerunLogger
+        >>> with tempfile.TemporaryDirectory() as tmp:
+        ...     logger = RerunLogger("demo", log_dir=tmp)
+        ...     for step in range(3):
+        ...         logger.log_scalar("train/loss", 1.0 / (step + 1), step=step)
+        ...     logger.log_hparams({"lr": 0.05, "num_features": 256})
+        ...     logger.log_histogram("grasp_force_N", torch.linspace(0.0, 15.0, 100))
+        ...     logger.close()  # writes the file's footer
+        ...     path = Path(tmp) / "demo.rrd"
+        ...     path.exists(), path.stat().st_size > 0
+        (True, True)
+    """
 
     def __init__(self, exp_name: str, log_dir: str = "runs", **kwargs):
         self._path = Path(log_dir) / f"{exp_name}.rrd"
