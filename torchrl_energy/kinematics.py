@@ -67,6 +67,31 @@ class HandKinematics:
         joints: joint names in the order the driver reports joint positions; every joint of the
             chain below ``root`` must be listed (extra names are an error).
         dtype: float dtype of the computation.
+
+    Examples:
+        >>> import math
+        >>> import torch
+        >>> from torchrl_energy.kinematics import HandKinematics
+        >>> finger = (  # a one-joint finger, its tip 4 cm above the joint
+        ...     '<body name="{0}" pos="{1} 0 0"><joint name="{0}_j" axis="0 1 0"/>'
+        ...     '<geom size="0.01"/><body name="{0}_tip" pos="0 0 0.04"><geom size="0.01"/></body>'
+        ...     "</body>"
+        ... )
+        >>> mjcf = (
+        ...     '<mujoco><worldbody><body name="palm">' + finger.format("thumb", -0.05)
+        ...     + finger.format("index", 0.05) + "</body></worldbody></mujoco>"
+        ... )
+        >>> tips, joints = ["thumb_tip", "index_tip"], ["index_j", "thumb_j"]  # the driver's order
+        >>> hand = HandKinematics(mjcf, root="palm", fingertips=tips, joints=joints)
+        >>> q = torch.tensor([[0.0, 0.0], [math.pi / 3, 0.0]])  # [B, J]: index, thumb
+        >>> pos, rot = hand.fingertip_frames(q, base_position=torch.tensor([0.0, 0.0, 0.1]))
+        >>> pos.shape, rot.shape  # [B, F, 3], [B, F, 3, 3]
+        (torch.Size([2, 2, 3]), torch.Size([2, 2, 3, 3]))
+        >>> pos[:, 1]  # the index tip, m: straight up, then turned 60 deg about y
+        tensor([[0.0500, 0.0000, 0.1400],
+                [0.0846, 0.0000, 0.1200]], dtype=torch.float64)
+        >>> hand.point_jacobian(q, torch.zeros(2, 2, 3)).shape  # d point / d q: [B, F, 3, J]
+        torch.Size([2, 2, 3, 2])
     """
 
     def __init__(
