@@ -66,6 +66,16 @@ class EnergyConfig:
         gate: least |1^T P~^R| (J/kg) for a valid mass estimate; 0.02 J/kg ~ 2 mm of lift.
         min_contacts: least fingers in contact for a valid step.
         opposing: index of the opposing fingertip (the thumb) for the frame orientation.
+
+    Examples:
+        >>> from torchrl_energy.energy import EnergyConfig
+        >>> EnergyConfig(velocity_order=1)
+        EnergyConfig(gravity=9.81, velocity_order=1, velocity_samples=None, gate=0.02,
+                     min_contacts=2, opposing=0)
+        >>> EnergyConfig(velocity_order=3)
+        Traceback (most recent call last):
+            ...
+        ValueError: EnergyConfig.velocity_order must be 1 or 2, got 3
     """
 
     gravity: float = GRAVITY
@@ -238,7 +248,26 @@ def frame_orientation(position: torch.Tensor, opposing: int = 0) -> torch.Tensor
 
 @dataclasses.dataclass
 class WindowSummary:
-    """What one window contributes, independently of the others (all ``[*B, ...]``)."""
+    """What one window contributes, independently of the others (all ``[*B, ...]``).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_energy.energy import EnergyConfig, summarize_window
+        >>> W, F = 5, 2  # samples, fingertips: two pads 4 cm apart lift the object 4 mm in 40 ms
+        >>> time = torch.linspace(0.0, 0.04, W)  # s
+        >>> lift = torch.stack([torch.zeros(W), torch.zeros(W), 0.1 * time], -1)  # m
+        >>> pads = torch.tensor([[-0.02, 0.0, 0.0], [0.02, 0.0, 0.0]])
+        >>> position = pads + lift[:, None, :]  # [W, F, 3]
+        >>> force = torch.tensor([[3.0, 0.0, 2.0], [-3.0, 0.0, 2.0]]).expand(W, F, 3)  # N
+        >>> contact = torch.ones(W, F, dtype=torch.bool)
+        >>> s = summarize_window(force, position, contact, time, EnergyConfig(velocity_order=1))
+        >>> s.inner_work  # J per axis: 4 N up over 4 mm; the squeeze does no work
+        tensor([0.0000, 0.0000, 0.0160])
+        >>> s.retained  # J/kg: [g z, 1/2 v^2 per axis] at the last sample
+        tensor([0.0392, 0.0000, 0.0000, 0.0050])
+        >>> bool(s.steady), bool(s.fault), s.last_force.shape
+        (True, False, torch.Size([2, 3]))
+    """
 
     inner_work: torch.Tensor  # [3] work over the window's own sample pairs
     first_force: torch.Tensor  # [F, 3]
