@@ -165,6 +165,31 @@ def test_every_method_runs_a_tiny_loop(tmp_path, method):
     assert all(0.5 <= r["mean_force"] <= 15.0 for r in metrics)
 
 
+def test_the_sim_realistic_recipe_runs_the_learning_loop(tmp_path):
+    """env=sim_realistic: the same physics and the same random trial as env=sim (its forces are
+    drawn from the seed alone), but measured through the noisy, biased, quantised sensor; the
+    learned trial plans on a model fitted to those measurements."""
+    from envs.shadow_hand.sensors import TactileSensorConfig
+
+    base = TINY + [f"out_dir={tmp_path}", "log.plots=false"]
+    cfg = load_config(base + ["env=sim_realistic", "run_name=real", "loop.trials=2"])
+    run = LearningRun(cfg, echo=lambda *a: None)
+    assert run.env.base_env.sensor_cfg == TactileSensorConfig.realistic()
+    real = run.run()
+    ideal = train(load_config(base + ["run_name=ideal", "loop.trials=1"]), echo=lambda *a: None)
+    assert [r["policy"] for r in real] == ["random", "learned"]
+    # the model is refit after each trial on every step so far (0.1 s each)
+    steps = [round(r["duration"] / 0.1) for r in real]
+    assert [r["model_points"] for r in real] == [steps[0], steps[0] + steps[1]]
+    assert real[0]["mean_force"] == ideal[0]["mean_force"]
+    assert real[0]["grasp_duration"] == ideal[0]["grasp_duration"]
+    assert real[0]["max_slip_mm"] == ideal[0]["max_slip_mm"]  # the same physics
+    # but other measurements: the mass estimate is the noisy sensor's
+    assert real[0]["mass_estimate_final"] != ideal[0]["mass_estimate_final"]
+    for r in real:
+        assert r["mass_rel_err"] < 0.5, r  # still an estimate of the 0.9 kg, not noise
+
+
 def test_resume_continues_where_the_checkpoint_left_off(tmp_path):
     base = TINY + [f"out_dir={tmp_path}"]
     full = train(load_config(base + ["run_name=full"]), echo=lambda *a: None)
@@ -244,3 +269,23 @@ def test_eval_and_plot_commands_on_a_finished_run(tmp_path, capsys):
     assert main(["plot", str(tmp_path / "ev"), str(tmp_path / "ev"), "--out", str(out)]) == 0
     assert out.stat().st_size > 1000
     assert main(["eval", str(tmp_path / "missing")]) == 2
+
+
+@pytest.mark.slow
+def test_learning_holds_longer_than_the_random_trial_end_to_end(tmp_path):
+    """The method's claim, end to end: 0.9 kg Z-lift, the default recipe (1 random trial, then
+    pMPC on the model learned so far), 4 trials of up to 25 s. Measured (seed 0): the random
+    trial held 3.1 s (mean F* 7.8 N), the learned trials 25.0 / 25.0 / 25.0 s (median 25.0 s, mean
+    F* 14.3 / 14.6 / 14.6 N, final mass estimates 0.906 / 0.907 / 0.906 kg); 225-395 s of wall
+    time on 2 shared cores."""
+    import statistics
+
+    cfg = load_config(
+        [f"out_dir={tmp_path}", "run_name=e2e", "loop.trials=4", "loop.success_trials=0",
+         "log.rerun=false", "log.plots=false", "log.progress=false"]
+    )  # fmt: skip
+    metrics = train(cfg, echo=lambda *a: None)
+    assert [r["policy"] for r in metrics] == ["random", "learned", "learned", "learned"]
+    random_s = metrics[0]["grasp_duration"]
+    learned = [r["grasp_duration"] for r in metrics[1:]]
+    assert statistics.median(learned) > random_s, (random_s, learned)

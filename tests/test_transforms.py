@@ -9,7 +9,7 @@ import torch
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
-from torchrl.envs import Compose, TransformedEnv
+from torchrl.envs import Compose, SerialEnv, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from envs.shadow_hand.env import make_env
@@ -193,3 +193,51 @@ def test_observed_states_start_at_zero_and_match_offline(cls):
         assert r["next", "observed", "state"][:, 2].max() > 0.01
     else:  # held at 6 N the object barely moves in the hand
         assert r["next", "observed", "state"][:, :3].norm(dim=-1).max() < 0.003
+
+
+def test_observed_states_partial_reset_restarts_only_the_reset_envs_carry():
+    """A batched env where env 0 resets mid-episode: env 0's episode start becomes its object's
+    position at the reset (its state restarts at 0), env 1 keeps the start it had (its state goes
+    on as if nothing happened: online equals offline over its whole 7 steps)."""
+
+    def make(seed):
+        return functools.partial(make_env, mass=0.5, duration=3.0, seed=seed)
+
+    both = Compose(
+        ObjectObservedState(),
+        InteractionObservedState(prefix="interaction"),
+    )
+    env = TransformedEnv(SerialEnv(2, [make(1), make(2)]), both)
+    try:
+        first = env.rollout(4, policy(6.0))
+        td = first[:, -1]["next"].clone()
+        moved = td["observed", "state"][:, 2]  # the Z-lift has moved both objects up
+        assert (moved > 0.002).all(), moved
+        td.set("_reset", torch.tensor([[True], [False]]))
+        td = env.reset(td)
+        for prefix in ("observed", "interaction"):
+            start, state = td[prefix, "carry", "start"], td[prefix, "state"]
+            # env 0: a new episode starts here, from where its object is now
+            assert torch.equal(state[0, :3], torch.zeros(3))
+            # env 1: the same start and state as before the reset
+            assert torch.equal(start[1], first[1, -1]["next", prefix, "carry", "start"])
+            torch.testing.assert_close(state[1], first[1, -1]["next", prefix, "state"])
+        torch.testing.assert_close(
+            td["observed", "carry", "start"][0], td["privileged", "object_position"][0]
+        )
+        second = env.rollout(3, policy(6.0), auto_reset=False, tensordict=td)
+    finally:
+        env.close()
+    drop = ("observed", "interaction", ("next", "observed"), ("next", "interaction"))
+    for cls, prefix in (
+        (ObjectObservedState, "observed"),
+        (InteractionObservedState, "interaction"),
+    ):
+        # env 1 ran 7 steps in one episode; env 0's last 3 steps are an episode of their own
+        traj = torch.cat([first[1], second[1]], 0)
+        out = cls(prefix=prefix)(traj.exclude(*drop).clone())
+        torch.testing.assert_close(out["next", prefix, "state"], traj["next", prefix, "state"])
+        out0 = cls(prefix=prefix)(second[0].exclude(*drop).clone())
+        torch.testing.assert_close(
+            out0["next", prefix, "state"], second[0]["next", prefix, "state"]
+        )
