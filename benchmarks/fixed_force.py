@@ -17,7 +17,7 @@ partial-slip band (forces whose trials slipped >= 2 mm, or held >= 5 s and were 
 spread of the mass estimate m~ vs F*, and the lead time of the energy residual before each loss
 after >= 5 s (see ``dynamic_analysis``); for the tier: the span of the least holding forces and the
 best single fixed force. Trials are appended to ``--out``/fixed_force_dynamic/trials.jsonl as they
-finish, and a rerun skips the ones there (delete the file to start over).
+finish, and a rerun skips the ones there that were run with the recipe's current fields.
 
     python benchmarks/fixed_force.py --tier dynamic           # ~25 min on 2 free cores
     python benchmarks/fixed_force.py --tier dynamic --quick   # 2 pairs, 4 forces, 6 s, < 1 min
@@ -172,6 +172,16 @@ def dynamic_tasks() -> list[str]:
     return sorted(p.stem for p in (recipes_dir() / "task").glob(f"{DYN_PREFIX}*.yaml"))
 
 
+def task_condition(task: str) -> dict:
+    """The recipe's motion and object fields (what a stored trial was run with)."""
+    import dataclasses
+
+    from torchrl_energy.config import load_config
+
+    tc = load_config([f"task={task}"]).task
+    return {"motion": dataclasses.asdict(tc.motion), "object": dataclasses.asdict(tc.object)}
+
+
 def _dyn_env(task: str, duration: float):
     from torchrl_energy.config import load_config
     from torchrl_energy.loop import make_base_env
@@ -227,6 +237,7 @@ def _dyn_trial(args: tuple[str, float, float]) -> dict:
         "residual": [round(float(x), 6) for x in e],
         "has_reference": (ref.squeeze(-1) > 0).numpy().astype(int).tolist(),
         "control_period": env.control_period,
+        "condition": task_condition(task),
         "wall_s": round(time.time() - start, 2),
     }
 
@@ -237,12 +248,13 @@ def _dyn_pair(args: tuple[str, float, tuple[float, ...] | None, str]) -> list[di
     forces above it, then F_hold - 0.5 N where F_hold - 1 N failed.
     Trials already in ``log`` (jsonl) are reused; new ones are appended as they finish."""
     task, duration, forces, log = args
-    done = {}
+    done, condition = {}, task_condition(task)
     if os.path.exists(log):
         with open(log) as fh:
             for line in fh:
                 t = json.loads(line)
-                if t["task"] == task and t["duration"] == duration:
+                # a trial of the same recipe, run with the fields it has now
+                if (t["task"], t["duration"], t.get("condition")) == (task, duration, condition):
                     done[t["force"]] = t
 
     def run(f: float) -> dict:

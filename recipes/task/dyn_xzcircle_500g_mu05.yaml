@@ -1,7 +1,7 @@
-# Dynamic tier (500 g cuboid, xz_circle, friction 0.5). Frozen from the fixed-force analysis alone
-# (benchmarks/fixed_force.py --tier dynamic; docs/RESULTS.md, "Dynamic tier"), before any
-# learning method ran on it. XZ-circle r 2 cm at 0.3 s: peak centroid acceleration 8.8 m/s^2 nominal, 7.3
-# as executed at 10 Hz
+# Dynamic tier: 500 g cuboid, friction 0.5, XZ-circle r 2 cm at 0.3 s (peak centroid
+# acceleration 8.8 m/s^2 nominal, 7.3 as executed at 10 Hz; peak speed 0.42 m/s).
+# Frozen from the fixed-force analysis alone (benchmarks/fixed_force.py --tier dynamic;
+# docs/RESULTS.md, "Dynamic tier"), before any learning method ran on it.
 name: dyn_xzcircle_500g_mu05
 motion:
   kind: xz_circle

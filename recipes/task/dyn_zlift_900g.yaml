@@ -1,7 +1,7 @@
-# Dynamic tier (900 g cuboid, z_lift, friction 1). Frozen from the fixed-force analysis alone
-# (benchmarks/fixed_force.py --tier dynamic; docs/RESULTS.md, "Dynamic tier"), before any
-# learning method ran on it. Z-lift 2 cm at 0.3 s: peak centroid acceleration 8.8 m/s^2 nominal, 7.3 as
-# executed at 10 Hz
+# Dynamic tier: 900 g cuboid, friction 1, Z-lift 2 cm at 0.3 s (peak centroid
+# acceleration 8.8 m/s^2 nominal, 7.3 as executed at 10 Hz; peak speed 0.42 m/s).
+# Frozen from the fixed-force analysis alone (benchmarks/fixed_force.py --tier dynamic;
+# docs/RESULTS.md, "Dynamic tier"), before any learning method ran on it.
 name: dyn_zlift_900g
 motion:
   kind: z_lift
