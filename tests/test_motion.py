@@ -50,8 +50,15 @@ def test_velocity_and_acceleration_are_the_derivatives(kind):
 
 
 @pytest.mark.parametrize("kind", MOTIONS)
-def test_default_motions_load_the_grasp_dynamically(kind):
-    assert NominalMotion(kind).peak_acceleration() >= 1.0
+def test_default_motions_peak_acceleration_is_a_omega_squared(kind):
+    """After the ramp phi = omega t: |C''| peaks at A omega^2 (Z-lift, and constant on the XZ
+    circle); Y-rotate's arc of lever r about the pivot peaks at r A omega^2 (theta'' = A omega^2
+    where theta' = 0). The module docstring's 2.47, 3.22 and 1.35 m/s^2."""
+    mo = NominalMotion(kind)
+    peak = mo.amplitude * (2 * math.pi / mo.period) ** 2
+    if kind == "y_rotate":
+        peak *= math.hypot(mo.pivot[0], mo.pivot[2])
+    assert mo.peak_acceleration() == pytest.approx(peak, rel=1e-5)
 
 
 def test_y_rotate_moves_the_centroid_on_an_arc_about_the_pivot():
