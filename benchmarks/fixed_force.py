@@ -474,16 +474,18 @@ def _group(c: dict) -> str:
 
 
 def plot_dynamic(analysis: dict, path: str) -> None:
-    """Fig. 3 for the dynamic tier: max slip and grasp duration vs F*, one column per object,
-    one line per motion (solid mu 1, dashed mu 0.5)."""
+    """Fig. 3 for the dynamic tier: max slip, grasp duration and m~ spread vs F*, one column per
+    object, one line per motion (solid mu 1, dashed mu 0.5)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     conds = analysis["conditions"]
-    groups = list(dict.fromkeys(_group(conds[p["name"]]) for p in analysis["pairs"]))
-    fig, axes = plt.subplots(2, len(groups), figsize=(3.3 * len(groups), 6.2), sharex=True,
+    order = {"box": 0, "prism": 1, "hammer": 2}
+    named = sorted((order.get(c["shape"], 3), c["mass"], _group(c)) for c in conds.values())
+    groups = list(dict.fromkeys(g for _, _, g in named))
+    fig, axes = plt.subplots(3, len(groups), figsize=(3.3 * len(groups), 8.6), sharex=True,
                              squeeze=False)  # fmt: skip
     for p in analysis["pairs"]:
         c = conds[p["name"]]
@@ -493,17 +495,21 @@ def plot_dynamic(analysis: dict, path: str) -> None:
                      marker="o", ms=3, label=f"{c['motion']} mu {c['friction']:g}")  # fmt: skip
         axes[0, j].plot(f, [max(t["max_slip_mm"], 0.05) for t in p["trials"]], **style)
         axes[1, j].plot(f, [t["grasp_duration"] for t in p["trials"]], **style)
+        spread = [(t["force"], t["spread"]) for t in p["trials"] if t["spread"] is not None]
+        axes[2, j].plot([x for x, _ in spread], [y for _, y in spread], **style)
     for j, g in enumerate(groups):
         axes[0, j].set_title(g)
         axes[0, j].set_yscale("log")
         axes[0, j].axhline(BAND_SLIP_MM, color="grey", lw=0.8, ls=":")
-        axes[1, j].set_xlabel("fixed grasp force F* (N)")
+        axes[2, j].set_yscale("log")
+        axes[2, j].set_xlabel("fixed grasp force F* (N)")
         axes[0, j].legend(fontsize=6)
         for ax in axes[:, j]:
             ax.grid(alpha=0.3)
     axes[0, 0].set_ylabel("max slip (mm)")
     axes[1, 0].set_ylabel("grasp duration (s)")
-    fig.suptitle("Dynamic tier, fixed F*: slippage and grasp duration vs grasp force")
+    axes[2, 0].set_ylabel("m~ spread (std of m~/m - 1)")
+    fig.suptitle("Dynamic tier, fixed F*: slippage, grasp duration and m~ spread vs grasp force")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
