@@ -8,9 +8,11 @@ Three stages, each a superset of the next:
 
 ``--rerun`` runs each benchmark (``benchmarks/<name>.py``; the study and comparison sweeps skip
 finished runs, so a rerun resumes them) and keeps its last output line, the JSON object, in
-``benchmarks/out/<name>.result.json``. ``--collect`` copies those, with the command and the
-machine, to ``docs/data/bench/`` and gathers the metrics of every study and comparison run
-(``benchmarks/out/study``, ``benchmarks/out/comparison``) into ``docs/data/*_runs.json``: the
+``benchmarks/out/<name>.result.json`` (and ``fixed_force.py --tier dynamic`` / ``--tier creep``,
+which write ``benchmarks/out/fixed_force_{dynamic,creep}.json``). ``--collect`` copies those,
+with the command and the machine, to ``docs/data/`` (``bench/`` for the first) and gathers the
+metrics of every study and comparison run (``benchmarks/out/study``, ``benchmarks/out/comparison``)
+into ``docs/data/*_runs.json``: the
 published evidence, small enough to commit. Rendering rewrites the blocks between
 ``<!-- BEGIN generated:KEY -->`` and ``<!-- END generated:KEY -->`` in RESULTS.md (the prose
 around them is written by hand) and the figures ``docs/study*.png``. The last output line is one
@@ -82,6 +84,17 @@ def rerun(quick: bool, out: Path, only: list[str] | None = None) -> None:
                   "date": datetime.date.today().isoformat(), "machine": machine(),
                   "result": json.loads(lines[-1])}  # fmt: skip
         (out / f"{name}.result.json").write_text(json.dumps(record, indent=1))
+    # the dynamic tier's analysis and the creep table write their own JSON (collect_dynamic)
+    for name, command in DYNAMIC_FILES.items():
+        if only and name not in only:
+            continue
+        args = command.split()[1:] + (["--quick"] if quick else [])
+        print(f"[results] {' '.join(args)}", flush=True)
+        proc = subprocess.run([sys.executable, *args], cwd=ROOT, capture_output=True, text=True,
+                              env=dict(os.environ, MUJOCO_GL="disable"))  # fmt: skip
+        if proc.returncode != 0:
+            print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
+            raise SystemExit(f"[results] {' '.join(args)} failed (exit {proc.returncode})")
 
 
 # --- stage 2: collect ---
@@ -594,10 +607,11 @@ def main(argv: list[str] | None = None) -> dict:
     out, data = Path(args.out), Path(args.data)
     collected = {}
     if args.rerun:
-        unknown = set((args.only or "").split(",")) - set(BENCHMARKS) - {""}
+        unknown = set((args.only or "").split(",")) - set(BENCHMARKS) - set(DYNAMIC_FILES) - {""}
         if unknown:
             raise SystemExit(
-                f"--only: unknown benchmarks {sorted(unknown)}; have {list(BENCHMARKS)}"
+                f"--only: unknown benchmarks {sorted(unknown)}; have "
+                f"{list(BENCHMARKS) + list(DYNAMIC_FILES)}"
             )
         rerun(args.quick, out, args.only.split(",") if args.only else None)
     if args.rerun or args.collect:
