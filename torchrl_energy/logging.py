@@ -14,6 +14,7 @@ hyperparameters; videos as image sequences), for users who plug it into their ow
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 import numpy as np
@@ -219,7 +220,10 @@ class RerunLogger(Logger):
         super().__init__(exp_name=exp_name, log_dir=log_dir)
 
     def _create_experiment(self):
-        rec = _rr().RecordingStream(f"torchrl-energy/{self.exp_name}")
+        # rerun application ids allow letters, digits, '-' and '_' only (it renames others, with
+        # a warning): the experiment's name goes into the id with everything else made '_'
+        safe = re.sub(r"[^A-Za-z0-9_-]", "_", self.exp_name)
+        rec = _rr().RecordingStream(f"torchrl-energy-{safe}")
         rec.save(str(self._path))
         return rec
 
