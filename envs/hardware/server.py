@@ -219,15 +219,14 @@ class SimBackend:
     ):
         from envs.shadow_hand.env import make_env
 
-        # the env builds (and validates) exactly what the direct sim uses; we drive its task
+        # the env builds (and validates) exactly what the direct sim uses; we drive it period by
+        # period through its public simulation API (seed_physics, reset_task, command, ...)
         self.env = make_env(
             mass=mass, size=size, friction=friction, sensor=sensor,
             task=_task_config(control_rate, sensor_rate), shape=shape, com_offset=com_offset,
         )  # fmt: skip
-        self._task = self.env._task
-        self._physics = self.env.physics
         self.description: HandDescription = load_hand("shadow")
-        names = self._physics.index.hand_joint_names
+        names = self.env.physics.index.hand_joint_names
         if tuple(names) != self.description.joints:
             raise RuntimeError("the shadow hand description's joint order differs from the sim's")
         cfg = self.env.task_cfg
@@ -245,38 +244,28 @@ class SimBackend:
         self.max_finger_force = math.inf
 
     def seed(self, seed: int) -> None:
-        self.env._set_seed(seed)
+        self.env.seed_physics(seed)
 
     @property
     def force_shares(self) -> np.ndarray:
         """Each fingertip's target per N of F* (force closure: thumb 1.5, fingers 0.75)."""
-        return np.asarray(self._task.fingers._shares, dtype=float)
+        return self.env.finger_shares
 
     def reset(self, seed: int | None) -> dict:
         if seed is not None:
             self.seed(seed)
-        ts = self.env._dm.reset()
-        self.env._sensor.reset(self.env._rng)
-        return self._observation(ts.observation)
+        return self._observation(self.env.reset_task())
 
     def step(self, velocity: np.ndarray, grasp_force, finger_forces) -> dict:
-        task, physics = self._task, self._physics
-        task.base.command(physics, velocity, self.timing["control_period"])
-        if finger_forces is None:
-            task.fingers.set_grasp_force(grasp_force)
-        else:
-            task.fingers.set_finger_forces(finger_forces)
-        task.fingers.desired = np.minimum(task.fingers.desired, self.max_finger_force)
-        applied = task.fingers.desired.copy()
-        task.run_control_period(physics)
-        out = self._observation(task.get_observation(physics))
+        applied = self.env.command(velocity, grasp_force, finger_forces, self.max_finger_force)
+        out = self._observation(self.env.run_period())
         out["applied_finger_forces"] = applied
         return out
 
     def _observation(self, obs: dict) -> dict:
-        from envs.shadow_hand.env import _quat_rotate
+        from envs.shadow_hand.env import quat_rotate
 
-        force, location, contact = self.env._sensor.measure(obs, self.env._rng)
+        force, location, contact = self.env.read_sensors(obs)
         if self.no_truth:
             # what the fingertips report, not the simulator's slip: the driver's own loss rule
             lost = bool((np.asarray(contact).sum(-1) < 2).all())
@@ -285,7 +274,7 @@ class SimBackend:
                 "contact": contact, "qpos": obs["joint_positions"],
                 "qvel": obs["joint_velocities"], "base_position": obs["base_position"],
                 "base_quaternion": obs["base_quaternion"], "lost": lost,
-                "applied_finger_forces": self._task.fingers.desired.copy(), "privileged": {},
+                "applied_finger_forces": self.env.finger_targets, "privileged": {},
             }  # fmt: skip
         q = obs["object_quaternion"]
         vel = obs["object_velocity"]
@@ -299,12 +288,12 @@ class SimBackend:
             "base_position": obs["base_position"],
             "base_quaternion": obs["base_quaternion"],
             "lost": bool(obs["lost"][0]),
-            "applied_finger_forces": self._task.fingers.desired.copy(),
+            "applied_finger_forces": self.env.finger_targets,
             "privileged": {
                 "object_position": obs["object_position"],
                 "object_orientation": q,
                 "object_linear_velocity": vel[:3],
-                "object_angular_velocity": _quat_rotate(q, vel[3:]),
+                "object_angular_velocity": quat_rotate(q, vel[3:]),
                 "object_trajectory": obs["object_position_window"],
                 "contact_position": obs["tactile_position"],
                 "mass": np.array([self.mass]),

@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -43,15 +44,16 @@ from envs.shadow_hand.task import TaskConfig, make_environment
 from envs.specs import done_flags, grasp_env_specs
 from torchrl_energy.motion import NominalMotion
 
-__all__ = ["ShadowHandGraspEnv", "make_env"]
+__all__ = ["ShadowHandGraspEnv", "make_env", "quat_rotate"]
 
 # action bounds: |v| <= 0.5 m/s, |omega| <= 3 rad/s per axis; 0 <= F* <= controller max
 MAX_LINEAR_VELOCITY = 0.5
 MAX_ANGULAR_VELOCITY = 3.0
 
 
-def _quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
-    """Rotate ``v`` by the unit quaternion ``q`` (w, x, y, z)."""
+def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Rotate ``v`` [3] by the unit quaternion ``q`` [4] (w, x, y, z), e.g. a free joint's
+    body-frame angular velocity into world frame."""
     w, u = q[0], q[1:]
     return v + 2 * np.cross(u, np.cross(u, v) + w * v)
 
@@ -125,18 +127,13 @@ class ShadowHandGraspEnv(EnvBase):
 
     # --- EnvBase API ---
     def _set_seed(self, seed: int | None) -> None:
-        self._rng = np.random.default_rng(seed)
-        # the dm_control task draws the reset jitter from its own RandomState
-        self._task._random = np.random.RandomState(
-            None if seed is None else int(seed) % (2**32 - 1)
-        )
+        self.seed_physics(seed)
 
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
-        ts = self._dm.reset()
-        self._sensor.reset(self._rng)
+        obs = self.reset_task()
         self._steps = 0
         self._held_time = 0.0
-        out = self._observation(ts.observation)
+        out = self._observation(obs)
         out.update(done_flags(False, False, self.device))
         return out
 
@@ -165,12 +162,81 @@ class ShadowHandGraspEnv(EnvBase):
         out.update(done_flags(lost, truncated, self.device))
         return out
 
+    # --- the simulation, one control period at a time (what a hand server drives) ---
+    # Named accessors in the manner of dm_control's cartpole (``physics.cart_position()``): the
+    # sim hand server (``envs.hardware.server.SimBackend``) drives the task through these alone,
+    # so it reproduces this env's episodes exactly. The TorchRL API above is built on them too.
+    def seed_physics(self, seed: int | None) -> None:
+        """Seed the sensor noise and the task's reset jitter (what ``set_seed`` seeds, without
+        TorchRL's seed bookkeeping)."""
+        self._rng = np.random.default_rng(seed)
+        # the dm_control task draws the reset jitter from its own RandomState
+        self._task._random = np.random.RandomState(
+            None if seed is None else int(seed) % (2**32 - 1)
+        )
+
+    def reset_task(self) -> dict[str, np.ndarray]:
+        """Acquire a new grasp and reset the sensor model; returns the task's raw observation
+        (numpy, ``envs.shadow_hand.task``'s keys) of the acquisition's last period."""
+        ts = self._dm.reset()
+        self._sensor.reset(self._rng)
+        return ts.observation
+
+    def command(
+        self,
+        velocity: np.ndarray,
+        grasp_force: float | None = None,
+        finger_forces: np.ndarray | None = None,
+        max_finger_force: float = math.inf,
+    ) -> np.ndarray:
+        """Set the next period's command: the base velocity [6] (m/s, rad/s, world; reaches
+        the drive over the period) and either F* (N, split by :attr:`finger_shares`) or one
+        normal-force target per fingertip [F] (N; these win when both are given); each
+        fingertip target is then capped at ``max_finger_force``. Returns the fingertip targets
+        [F] now applied (N)."""
+        if grasp_force is None and finger_forces is None:
+            raise ValueError("command needs grasp_force or finger_forces")
+        task = self._task
+        task.base.command(self._dm.physics, velocity, self.control_period)
+        if finger_forces is not None:
+            task.fingers.set_finger_forces(finger_forces)
+        else:
+            task.fingers.set_grasp_force(grasp_force)
+        task.fingers.desired = np.minimum(task.fingers.desired, max_finger_force)
+        return self.finger_targets
+
+    def run_period(self) -> dict[str, np.ndarray]:
+        """Run one control period with the last :meth:`command`; returns the task's raw
+        observation (numpy, ``envs.shadow_hand.task``'s keys, ``lost`` included). Unlike
+        :meth:`step` it keeps no episode count and ends nothing."""
+        task, physics = self._task, self._dm.physics
+        task.run_control_period(physics)
+        return task.get_observation(physics)
+
+    def read_sensors(self, obs: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the fingertip sensors report for a raw observation's window, in each fingertip's
+        own frame (a hardware driver sends exactly this): (force [W, F, 3] N, contact location
+        on the pad [W, F, 3] m, contact [W, F] bool). Draws the sensor noise from the env's
+        seeded generator, as the env's own observations do."""
+        return self._sensor.measure(obs, self._rng)
+
+    @property
+    def finger_shares(self) -> np.ndarray:
+        """Each fingertip's normal-force target per N of F* [F] (force closure: thumb 1.5,
+        fingers 0.75)."""
+        return np.asarray(self._task.fingers.shares, dtype=float).copy()
+
+    @property
+    def finger_targets(self) -> np.ndarray:
+        """The fingertip normal-force targets now applied [F], N (a copy)."""
+        return self._task.fingers.desired.copy()
+
     # --- helpers ---
     def _observation(self, obs: dict[str, np.ndarray]) -> TensorDict:
         force, position, contact = self._sensor.read(obs, self._rng)
         q = obs["object_quaternion"]
         vel = obs["object_velocity"]
-        angular_world = _quat_rotate(q, vel[3:])  # free-joint angular velocity is body-frame
+        angular_world = quat_rotate(q, vel[3:])  # free-joint angular velocity is body-frame
 
         def t(x):
             return torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
@@ -204,6 +270,28 @@ class ShadowHandGraspEnv(EnvBase):
     def physics(self):
         """The dm_control physics (for inspection and tests)."""
         return self._dm.physics
+
+    def object_boxes(self) -> dict[str, np.ndarray]:
+        """The object's shape as boxes in its own frame (the frame of ``("privileged",
+        "object_position")`` / ``"object_orientation"``), for drawing it: ``centers`` [K, 3] m,
+        ``half_sizes`` [K, 3] m, ``quaternions`` [K, 4] (w, x, y, z). A box geom is itself; any
+        other geom (the prism's mesh) is its bounding box in the geom's frame."""
+        model = self.physics.model
+        body = self.physics.index.object_body
+        geoms = np.flatnonzero(model.geom_bodyid == body)
+        centers, halves, quats = [], [], []
+        for g in geoms:
+            aabb = model.geom_aabb[g]  # [center (3), half sizes (3)] in the geom's frame
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+            centers.append(model.geom_pos[g] + rot.reshape(3, 3) @ aabb[:3])
+            halves.append(aabb[3:])
+            quats.append(model.geom_quat[g])
+        return {
+            "centers": np.asarray(centers),
+            "half_sizes": np.asarray(halves),
+            "quaternions": np.asarray(quats),
+        }
 
     def __repr__(self) -> str:
         return (
