@@ -242,3 +242,22 @@ def test_serial_env_of_two_matches_single_envs():
     finally:
         serial.close()
     assert torch.equal(both[0]["next", "tactile", "force"], single["next", "tactile", "force"])
+
+
+@pytest.mark.parametrize("shape, boxes", [("box", 1), ("prism", 1), ("hammer", 2)])
+def test_object_boxes_enclose_the_object_geoms(shape, boxes):
+    """The shape the rerun recording draws: a box geom exactly, others by their bounding box."""
+    env = make_env(mass=0.3, shape=shape, duration=1.0, seed=0)
+    b = env.object_boxes()
+    assert b["centers"].shape == b["half_sizes"].shape == (boxes, 3)
+    assert b["quaternions"].shape == (boxes, 4)
+    if shape == "box":
+        np.testing.assert_allclose(2 * b["half_sizes"][0], env.scene.size, atol=1e-12)
+        np.testing.assert_allclose(b["centers"][0], 0.0, atol=1e-12)
+    # no box is larger than its geom: its half-diagonal lies within the geom's bounding sphere
+    # (equal for a box geom, whose bounding box is itself)
+    model = env.physics.model
+    for g, half in zip(np.flatnonzero(model.geom_bodyid == env.physics.index.object_body),
+                       b["half_sizes"], strict=True):  # fmt: skip
+        rbound = model.geom_rbound[g]
+        assert np.linalg.norm(half) <= rbound + 1e-9  # the box fits in the geom's bounding sphere

@@ -4,8 +4,8 @@
 interaction across trials): per control step the grasp force F*, the mass estimate m~ (valid steps)
 and the running reference, the step's mean applied power (W) and retained power (W/kg); in 3D the
 fingertip contact points (labelled) with force arrows. Where the env supplies ground truth (a
-simulator), also the slip and the object pose (a transform with its axes); a real hand's recording
-has neither. Timeline
+simulator), also the slip and the object pose (a transform with its axes, and the object's shape
+when the env describes it with ``object_boxes()``); a real hand's recording has neither. Timeline
 ``trial``: the per-trial metrics. Open it with ``rerun recording.rrd``.
 
 ``RerunLogger`` is the same backend behind torchrl's ``Logger`` interface (scalars, histograms,
@@ -70,7 +70,7 @@ class RunRecorder:
         ['recording.1.rrd', 'recording.rrd']
     """
 
-    def __init__(self, path: str | Path, resume: bool = False):
+    def __init__(self, path: str | Path, resume: bool = False, object_boxes: dict | None = None):
         rr = _rr()
         self.path = Path(path)
         self.earlier: Path | None = None
@@ -84,6 +84,18 @@ class RunRecorder:
             self.earlier = old
         self.rec = rr.RecordingStream("torchrl-energy")
         self.rec.save(str(self.path))
+        if object_boxes is not None and len(object_boxes["centers"]):
+            # the object's shape, drawn in its own frame: it moves with scene/object's pose
+            q = np.asarray(object_boxes["quaternions"], dtype=float)  # (w, x, y, z)
+            self.rec.log(
+                "scene/object/shape",
+                rr.Boxes3D(
+                    centers=object_boxes["centers"], half_sizes=object_boxes["half_sizes"],
+                    quaternions=[rr.Quaternion(xyzw=[x, y, z, w]) for w, x, y, z in q],
+                    colors=[[200, 160, 90]],
+                ),
+                static=True,
+            )  # fmt: skip
 
     def log_trial(self, traj: TensorDictBase, row: dict, t0: float) -> None:
         rr, rec = _rr(), self.rec

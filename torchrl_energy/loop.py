@@ -374,7 +374,10 @@ class LearningRun:
         resumed = self.restore() if self.cfg.resume else False
         _write_config(self.cfg, self.dir)
         if self.cfg.log.rerun:
-            self.recorder = RunRecorder(self.dir / "recording.rrd", resume=resumed)
+            boxes = getattr(self.env.base_env, "object_boxes", None)  # a sim env draws its object
+            self.recorder = RunRecorder(
+                self.dir / "recording.rrd", resume=resumed, object_boxes=boxes() if boxes else None
+            )
         if resumed:
             self.echo(f"resumed {self.dir} at trial {self.trial}")
             if self.trial >= self.cfg.loop.trials:
