@@ -78,12 +78,29 @@ def test_load_share_carries_weight_and_inertia_without_torque():
     torch.testing.assert_close(wrench[:, 3:], torch.zeros(5, 3, dtype=torch.float64))
 
 
-def test_distribution_is_internal_plus_load():
-    pos = _random_grasp(3, 3, seed=5)
-    f_star = torch.full((3,), 2.0, dtype=torch.float64)
-    mass = torch.full((3,), 0.5, dtype=torch.float64)
-    f = distribute_grasp_force(pos, f_star, mass)
-    torch.testing.assert_close(f, internal_forces(pos, f_star) + load_share(pos, mass))
+def test_distribution_of_a_symmetric_pinch_is_known():
+    """Two fingers on opposite faces, a 0.5 kg object accelerated at 1 m/s^2 along +x: each
+    finger pushes inward with F* and carries half of m (a - g), the least-norm share."""
+    pos = torch.tensor([[-0.02, 0.0, 0.0], [0.02, 0.0, 0.0]], dtype=torch.float64)
+    acc = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+    mass = torch.tensor(0.5, dtype=torch.float64)
+    f = distribute_grasp_force(pos, torch.tensor(2.0, dtype=torch.float64), mass, acc)
+    half = 0.5 * 0.5 * torch.tensor([1.0, 0.0, 9.81], dtype=torch.float64)
+    squeeze = torch.tensor([[2.0, 0.0, 0.0], [-2.0, 0.0, 0.0]], dtype=torch.float64)
+    torch.testing.assert_close(f, squeeze + half)
+    # no mass: the squeeze alone; a third finger out of contact: no force, the pinch unchanged
+    only = distribute_grasp_force(pos, torch.tensor(2.0, dtype=torch.float64))
+    torch.testing.assert_close(only, squeeze)
+    three = torch.cat([pos, torch.tensor([[0.0, 0.02, 0.0]], dtype=torch.float64)])
+    contact = torch.tensor([True, True, False])
+    f3 = distribute_grasp_force(three, torch.tensor(2.0, dtype=torch.float64), mass, acc, contact)
+    torch.testing.assert_close(f3, torch.cat([squeeze + half, torch.zeros(1, 3).double()]))
+    # given push directions (finger 0's pad tilted 45 degrees): the only squeeze of two points
+    # is along the line between them, scaled so the mean normal part along the given directions
+    # is F*: a (cos 45 + 1) / 2 = 2 N
+    tilt = torch.tensor([[0.5**0.5, 0.0, 0.5**0.5], [-1.0, 0.0, 0.0]], dtype=torch.float64)
+    ft = distribute_grasp_force(pos, torch.tensor(2.0, dtype=torch.float64), directions=tilt)
+    torch.testing.assert_close(ft, squeeze * 2 / (0.5**0.5 + 1))
 
 
 def test_grasp_matrix_shape_and_torque_rows():
