@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from statistics import NormalDist
+
 import pytest
 import torch
 from tensordict import TensorDict
@@ -20,6 +22,12 @@ KEYS = {
     "epistemic_key": ("next", "epi"),
     "aleatoric_key": ("next", "ale"),
 }
+
+
+def z_bound(alpha: float, tests: int = 1) -> float:
+    """Two-sided standard-normal quantile for a family of ``tests`` checks with total false-alarm
+    probability ``alpha`` (Bonferroni); the data are seeded, so a pass is deterministic."""
+    return NormalDist().inv_cdf(1 - alpha / (2 * tests))
 
 
 def pendulum(n: int, seed: int, noise: float = 0.01) -> TensorDict:
@@ -91,10 +99,22 @@ def test_95_percent_intervals_cover_held_out_targets(fitted):
     test = pendulum(3000, 5)
     mean, epi, ale = fitted.predict(test["x"], test["u"])
     z = (test["next", "x"] - mean) / torch.sqrt(epi + ale)
-    coverage = (z.abs() < 1.96).double().mean().item()
-    assert 0.90 <= coverage <= 0.99
-    rmse = (test["next", "x"] - mean).pow(2).mean().sqrt().item()
-    assert rmse < 0.03  # the noise is 0.01
+    # calibrated intervals: each of the 3000 x 2 independent targets falls inside with p = 0.95;
+    # the binomial 99.9% interval of the observed fraction (measured: 0.956 and 0.950)
+    inside = (z.abs() < 1.96).double()
+    for frac, n in [(inside.mean(), inside.numel()), *((c, len(inside)) for c in inside.mean(0))]:
+        half = z_bound(1e-3) * (0.95 * 0.05 / n) ** 0.5
+        assert abs(frac.item() - 0.95) < half, (frac.item(), n)
+    # the fitted noise is the simulated 0.01: the ML estimate from 1500 points has relative sd
+    # 1/sqrt(2 * 1500) = 1.8% (measured +2-3%)
+    torch.testing.assert_close(ale[0].sqrt(), torch.full((2,), 0.01, dtype=torch.float64),
+                               rtol=z_bound(1e-3) / (2 * 1500) ** 0.5, atol=0)  # fmt: skip
+    # held-out mean squared error = noise^2 + what the model claims it does not know (mean
+    # epistemic variance); the sample RMSE of 3000 residuals per output has relative sd
+    # 1/sqrt(2 * 3000) (measured: 0.5% above the claim)
+    rmse = (test["next", "x"] - mean).pow(2).mean(0).sqrt()
+    claimed = (0.01**2 + epi.mean(0)).sqrt()
+    torch.testing.assert_close(rmse, claimed, rtol=z_bound(1e-3, 2) / (2 * 3000) ** 0.5, atol=0)
 
 
 def test_moment_matching_matches_monte_carlo_over_10_steps(fitted):
@@ -119,20 +139,46 @@ def test_moment_matching_is_differentiable_in_the_action(fitted):
         torch.tensor([0.2, 0.0], dtype=torch.float64), 0.01 * torch.eye(2, dtype=torch.float64), u
     )
     (means[-1].sum() + covs[-1].trace()).backward()
-    assert torch.isfinite(u.grad).all() and u.grad.abs().sum() > 0
+    # the gradient is the derivative: central differences (float64, O(eps^2) error) agree
+    x0 = torch.tensor([0.2, 0.0], dtype=torch.float64)
+    s0 = 0.01 * torch.eye(2, dtype=torch.float64)
+
+    def objective(actions):
+        with torch.no_grad():
+            m, c = fitted.rollout_moments(x0, s0, actions)
+        return (m[-1].sum() + c[-1].trace()).item()
+
+    eps = 1e-5
+    numeric = torch.zeros(10, 1, dtype=torch.float64)
+    for h in range(10):
+        step = torch.zeros(10, 1, dtype=torch.float64)
+        step[h] = eps
+        numeric[h] = (objective(step) - objective(-step)) / (2 * eps)
+    assert numeric.abs().max() > 1e-3  # the actions matter, so the comparison is not 0 == 0
+    torch.testing.assert_close(u.grad, numeric, rtol=1e-5, atol=1e-8)
 
 
 def test_weight_samples_reproduce_the_epistemic_variance(fitted):
     test = pendulum(20, 6)
     g = torch.Generator().manual_seed(0)
-    w = fitted.sample_weights(4000, generator=g)
-    x = test["x"].expand(4000, 20, 2)
-    u = test["u"].expand(4000, 20, 1)
-    preds = fitted.predict_with_weights(x, u, w)
     mean, epi, _ = fitted.predict(test["x"], test["u"])
-    torch.testing.assert_close(preds.mean(0), mean, rtol=0, atol=4 * epi.sqrt().max().item() / 60)
-    ratio = preds.var(0) / epi
-    assert 0.85 < ratio.mean().item() < 1.15
+    n, chunk = 16000, 4000  # chunks keep the [P, 20, M] features small
+    total = torch.zeros_like(mean)
+    square = torch.zeros_like(mean)
+    for _ in range(n // chunk):
+        w = fitted.sample_weights(chunk, generator=g)
+        x, u = test["x"].expand(chunk, 20, 2), test["u"].expand(chunk, 20, 1)
+        dev = fitted.predict_with_weights(x, u, w) - mean
+        total += dev.sum(0)
+        square += (dev * dev).sum(0)
+    # the predictions under posterior weights are N(mean, epi) at every one of the 40 outputs:
+    # the sample mean is off by < z sqrt(epi / n) and the variance about the known mean, a
+    # chi-square(n) / n, by < z sqrt(2 / n) (99.9% over the 40, Bonferroni; measured 2.2 sd
+    # and 0.971-1.025)
+    z = z_bound(1e-3, 40)
+    assert ((total / n).abs() / (epi / n).sqrt()).max() < z
+    ratio = square / n / epi
+    assert (ratio - 1).abs().max() < z * (2 / n) ** 0.5, ratio
 
 
 def test_nan_rows_are_rejected_by_count_and_leave_the_posterior_unchanged(fitted):
@@ -185,9 +231,17 @@ def test_torchrl_cem_planner_runs_on_the_model_env():
     planner = CEMPlanner(env, planning_horizon=5, optim_steps=2, num_candidates=16, top_k=4)
     state = env.reset()
     state["energy", "mass_reference"] = torch.tensor([0.9])
+    assert planner(state)["action"].shape == (1,)
+    # a known optimum: without a mass reference only the effort term costs, so the least force
+    # (a = -1, F* = F_min) is best; a planner that maximised the cost would pick +1
+    cost = MassFluctuationCost(effort_weight=1.0)
+    env = EnergyModelEnv(mdl, NominalMotion("z_lift"), cost, force_bounds=(2.0, 15.0))
+    planner = CEMPlanner(env, planning_horizon=1, optim_steps=2, num_candidates=16, top_k=4)
+    state = env.reset()
+    state["energy", "mass_reference"] = torch.tensor([0.0])
     action = planner(state)["action"]
-    assert action.shape == (1,) and -1 <= action.item() <= 1
-    assert 0 <= env.force_from_action(action).item() <= 15
+    assert action.item() == -1.0
+    assert env.force_from_action(action).item() == 2.0
 
 
 def test_cholesky_of_a_numerically_singular_gram_gets_the_least_jitter_that_works():
