@@ -317,7 +317,9 @@ def test_client_killed_mid_trial_server_goes_safe_and_keeps_serving(tmp_path):
         client.wait()
         time.sleep(1.0)
         assert server.state == "safe" and server.stats["safe_periods"] > 0
-        env = HardwareHandEnv(server.endpoint, hand="shadow", mass=0.5)
+        # (a generous command deadline: this test is about the safe state and the takeover, and
+        # a loaded machine may take longer than the 0.3 s grace to turn a reply into a command)
+        env = HardwareHandEnv(server.endpoint, hand="shadow", mass=0.5, command_validity=5.0)
         assert len(steps(env, 3)) == 3  # a new client takes the hand over and runs
         env.close()
     _, records = recording_of(tmp_path)
