@@ -13,6 +13,7 @@ from pathlib import Path
 import pytest
 import torch
 
+from torchrl_energy.baselines import RandomForce
 from torchrl_energy.config import ConfigError, load_config
 from torchrl_energy.loop import CheckpointError, LearningRun, train
 
@@ -111,12 +112,22 @@ def test_tiny_end_to_end_run_writes_its_outputs(tmp_path):
     assert verify.returncode == 0, verify.stderr
     assert len(rows(run)) == 3
     # the checkpoint holds the stored steps, not the replay buffer's whole preallocated storage
-    stored = sum(v.numel() * v.element_size() for v in torch.load(
-        run / "checkpoint.pt", weights_only=False)["data"].values(True, True))  # fmt: skip
+    data = torch.load(run / "checkpoint.pt", weights_only=False)["data"]
+    stored = sum(v.numel() * v.element_size() for v in data.values(True, True))
     assert (run / "checkpoint.pt").stat().st_size < stored + 5e6
+    # the metrics report the forces the stored steps applied, trial by trial
+    ends = torch.tensor([0] + [round(r["duration"] / 0.1) for r in metrics]).cumsum(0).tolist()
+    forces = [data["action"][a:b, 6].double() for a, b in zip(ends, ends[1:], strict=False)]
+    assert ends[-1] == len(data["action"])
+    assert [r["mean_force"] for r in metrics] == [round(f.mean().item(), 3) for f in forces]
+    # the random trial's forces are RandomForce's draws for its seed, one per 1 s hold period
+    lp = cfg.loop
+    draws = RandomForce(lp.random_force_min, lp.random_force_max, lp.random_hold,
+                        seed=cfg.seed * 10_007).value(torch.arange(4))  # fmt: skip
+    assert set(forces[0].float().tolist()) <= set(draws.float().tolist())
+    assert len(set(forces[0].tolist())) >= 2  # 2 s: at least two hold periods
     for r in metrics:
         assert 0 < r["grasp_duration"] <= 2.0 + 1e-6
-        assert 0.5 <= r["mean_force"] <= 15.0
     assert metrics[-1]["interaction_time"] == pytest.approx(sum(r["duration"] for r in metrics))
 
 
@@ -158,11 +169,28 @@ def test_a_lost_learned_trial_raises_the_force_floor_for_good(tmp_path):
 @pytest.mark.parametrize(
     "method", ["energy_observed", "object_observed", "interaction_observed", "feedback_ctrl"]
 )
-def test_every_method_runs_a_tiny_loop(tmp_path, method):
+def test_every_method_runs_a_tiny_loop(tmp_path, method, random_trial):
     cfg = load_config(TINY + [f"out_dir={tmp_path}", f"method={method}", "loop.trials=2"])
     metrics = train(cfg, echo=lambda *a: None)
     assert len(metrics) == 2
-    assert all(0.5 <= r["mean_force"] <= 15.0 for r in metrics)
+    if method == "feedback_ctrl":  # no model, no exploration: F* = F0 + K d with d >= 0
+        assert [r["policy"] for r in metrics] == ["learned", "learned"]
+        assert all(r["model_points"] is None for r in metrics)
+        assert all(r["mean_force"] >= cfg.method.base_force for r in metrics)
+        return
+    # the first trial explores with the seed's random forces, whatever the method
+    assert metrics[0]["policy"] == "random" and metrics[1]["policy"] == "learned"
+    for key in ("mean_force", "grasp_duration", "held", "duration", "max_slip_mm"):
+        assert metrics[0][key] == random_trial[key], key
+
+
+@pytest.fixture(scope="module")
+def random_trial(tmp_path_factory):
+    """The random trial of the default method, energy-based, at TINY's seed."""
+    out = tmp_path_factory.mktemp("reference")
+    cfg = load_config(TINY + [f"out_dir={out}", "loop.trials=1", "log.plots=false"])
+    (row,) = train(cfg, echo=lambda *a: None)
+    return row
 
 
 def test_the_sim_realistic_recipe_runs_the_learning_loop(tmp_path):

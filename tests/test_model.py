@@ -149,13 +149,11 @@ def test_moment_matching_is_differentiable_in_the_action(fitted):
         return (m[-1].sum() + c[-1].trace()).item()
 
     eps = 1e-5
-    numeric = torch.zeros(10, 1, dtype=torch.float64)
-    for h in range(10):
-        step = torch.zeros(10, 1, dtype=torch.float64)
-        step[h] = eps
-        numeric[h] = (objective(step) - objective(-step)) / (2 * eps)
-    assert numeric.abs().max() > 1e-3  # the actions matter, so the comparison is not 0 == 0
-    torch.testing.assert_close(u.grad, numeric, rtol=1e-5, atol=1e-8)
+    g = torch.Generator().manual_seed(1)
+    for v in (torch.ones(10, 1, dtype=torch.float64), torch.randn(10, 1, generator=g).double()):
+        numeric = (objective(eps * v) - objective(-eps * v)) / (2 * eps)  # directional
+        assert abs(numeric) > 1e-3  # the actions matter, so the comparison is not 0 == 0
+        torch.testing.assert_close((u.grad * v).sum().item(), numeric, rtol=1e-5, atol=1e-8)
 
 
 def test_weight_samples_reproduce_the_epistemic_variance(fitted):
