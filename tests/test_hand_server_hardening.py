@@ -401,3 +401,147 @@ def test_replay_never_serves_forces_above_its_own_limit(tmp_path):
         assert np.nanmax(-reply["force"][:, 0, 0]) <= 6.0 + 1e-9
     assert srv.stats["served_clipped"] > 0
     srv.close()
+
+
+class LooseObjectBackend(FakeBackend):
+    """The fuzz's violation, without physics: once the grasp breaks (from step ``breaks_at``),
+    the hand's motion presses the loose object onto the thumb with ``load`` N whatever the
+    thumb's target, as long as any finger still closes (targets above 0) or the hand
+    accelerates; an open hand that does not accelerate lets it fall away. ``wedged``: the load
+    stays even then (nothing the server commands lowers it)."""
+
+    def __init__(self, load: float = 12.0, breaks_at: int = 2, wedged: bool = False):
+        super().__init__()
+        self.load, self.breaks_at, self.wedged = load, breaks_at, wedged
+        self.steps = 0
+        self.velocity = np.zeros(6)
+
+    def step(self, velocity, grasp_force, finger_forces):
+        targets = (grasp_force * np.array([1.5, 0.75, 0.75]) if finger_forces is None
+                   else np.asarray(finger_forces, float))  # fmt: skip
+        targets = np.minimum(targets, self.max_finger_force)
+        accelerates = not np.allclose(velocity, self.velocity)
+        self.velocity = np.array(velocity, dtype=float)
+        self.calls.append(("step", self.velocity.copy(), grasp_force, finger_forces))
+        self.steps += 1
+        obs = self._obs(targets)
+        pressed = self.wedged or targets.max() > 0 or accelerates
+        if self.steps >= self.breaks_at and pressed:
+            obs["force"][:, 0, 0] = -max(self.load, targets[0])  # the thumb carries the load
+            obs["force"][:, 1:] = 0.0  # the fingers lost contact
+        return obs
+
+
+def _moving_commands(srv, n: int) -> list[dict]:
+    """``n`` commands of a client that keeps accelerating at a legal F*."""
+    replies = []
+    for k in range(n):
+        v = np.array([0.1 * (k % 3), 0.0, 0.05 * k, 0.5, 0.0, 0.0])
+        replies.append(ask(srv, A, **command(k + 2, k, force=4.0, velocity=v)))
+        if replies[-1]["type"] != "observation" or replies[-1]["status"]["state"] != "running":
+            break
+    return replies
+
+
+def test_force_release_ends_a_loose_object_pressed_onto_a_fingertip():
+    """The fuzz's violation (seed 11 of the stress in the closing note: the object slipped out,
+    the middle finger lost contact, the hand's acceleration pressed it onto the thumb at 12 N
+    with the thumb's target at 3.9 N): scaling the targets cannot lower it, so the period after
+    one that ends above limit + tolerance opens the hand without accelerating."""
+    backend = LooseObjectBackend(load=12.0)
+    srv = server(backend, max_finger_force=8.0, force_tolerance=1.0)
+    start(srv)
+    replies = _moving_commands(srv, 6)
+    released = [r["status"]["force_release"] for r in replies]
+    assert released[:3] == [False, False, True], released  # step 2 ended at 12 N: release
+    step = backend.calls[-len(replies) + 2]  # the release period as the backend saw it
+    assert step[2] == 0.0 and np.array_equal(step[1], backend.calls[-len(replies) + 1][1])
+    assert replies[2]["applied"]["force_scale"] == 0.0
+    assert srv.measured_force_violations == 0  # a 10-sample run: one period, not longer
+    assert srv.stats["force_releases"] >= 1 and srv.stats["force_limit_ends"] == 0
+    srv.close()
+
+
+def test_scaling_alone_let_the_loose_object_violate_the_limit(monkeypatch):
+    """The same case with the release switched off (the limiter before the fix): the gain
+    estimate climbs, the thumb's target falls, the measured force stays at 12 N."""
+    backend = LooseObjectBackend(load=12.0)
+    srv = server(backend, max_finger_force=8.0, force_tolerance=1.0)
+    learn = srv._learn
+    monkeypatch.setattr(srv, "_learn", lambda *a: learn(*a) and False)
+    start(srv)
+    _moving_commands(srv, 6)
+    assert srv.measured_force_violations >= 1
+    srv.close()
+
+
+def test_a_wedged_object_ends_the_episode_with_the_hand_open():
+    backend = LooseObjectBackend(load=12.0, wedged=True)
+    srv = server(backend, max_finger_force=8.0, force_tolerance=1.0)
+    start(srv)
+    replies = _moving_commands(srv, 6)
+    last = replies[-1]
+    assert last["status"]["force_release"] and last["status"]["force_limit_end"], last["status"]
+    assert last["status"]["lost"] and last["status"]["state"] == "ended"
+    assert np.array_equal(last["applied"]["finger_forces"], np.zeros(3))  # left open
+    assert srv.stats["force_limit_ends"] == 1
+    refused = ask(srv, A, **command(len(replies) + 2, last["step"]))
+    assert refused["type"] == "error" and refused["code"] == "not_running"
+    srv.close()
+
+
+# the episode of the fuzz-traffic violation (stress seed 11, period 1415 of 1417): the reset seed
+# and the 7 commands (velocity, F* or per-finger targets) a client sent, at full precision
+LOOSE_EPISODE_SEED = 2348789050
+# fmt: off
+LOOSE_EPISODE = [
+    ([-0.03645000667069575, -0.019740064519206117, -0.16266172104795587, -0.03426939606130368,
+      0.05926337828313952, 0.04404287503543338], None,
+     [7.40368425281941, 19.7550169343773, 20.872493751317794]),
+    ([-0.1388338264317697, 0.029464418809884187, -0.04846383678194624, -0.16303714756127452,
+      -1.1304326493039492, 0.4143583904206187], 6.311917671409642, None),
+    ([-0.05252738369403469, 0.09196393150325088, -0.04844120721890623, -0.23155122553044544,
+      -1.0339154767760832, 0.8912806020083958], 4.519666474713574, None),
+    ([-0.039190508342342424, 0.12229160192848673, -0.09029999765355448, 0.11452693737249964,
+      -1.3132705413990984, 1.3389467022415182], 16.8380366098233, None),
+    ([0.004650522849394878, -0.039082741137346944, 0.018818734325658962, -0.29023575541098356,
+      -1.7804886541422698, 1.1246873470507834], 12.14590485310844, None),
+    ([-0.00929847445185218, 0.03891251911958438, 0.03944332017718426, -0.6231740687331435,
+      -1.929655777880892, 0.6824236620984849], None,
+     [9.733169373930208, 33.016802134764895, -0.3030579719837627]),
+    ([0.37530991117805124, 0.40930006894383664, 0.2295790354142474, 0.7792084601189875,
+      -1.895520525767478, 0.7617250375740661], 21.49975295477262, None),
+]
+# fmt: on
+
+
+def _play_loose_episode(release: bool, monkeypatch) -> tuple[HandServer, list[dict]]:
+    srv = server(SimBackend(mass=0.9), max_finger_force=8.0, force_tolerance=1.0)
+    if not release:  # the limiter before the fix: scaling only
+        learn = srv._learn
+        monkeypatch.setattr(srv, "_learn", lambda *a: learn(*a) and False)
+    assert ask(srv, A, type="hello", client="t")["type"] == "welcome"
+    reply = ask(srv, A, type="reset", seq=1, seed=LOOSE_EPISODE_SEED)
+    replies = []
+    for k, (velocity, grasp, fingers) in enumerate(LOOSE_EPISODE):
+        reply = ask(srv, A, type="command", seq=k + 2, step=reply["step"], deadline=None,
+                    velocity=np.array(velocity), grasp_force=grasp,
+                    finger_forces=None if fingers is None else np.array(fingers))  # fmt: skip
+        replies.append(reply)
+    return srv, replies
+
+
+def test_sim_loose_object_on_the_thumb_is_released_within_a_period(monkeypatch):
+    """The violation the fuzz found, replayed on the sim: the middle finger loses contact, the
+    thumb ends period 6 at 10.5 N (target 5.6 N); the client then accelerates the hand (0.4 m/s
+    and 1.4 rad/s in one period) and the thumb, its target scaled to 3.9 N, measured 11-12.9 N
+    for the whole period: 13 samples above 9 N. With the release it is back under 9 N after 3."""
+    srv, replies = _play_loose_episode(False, monkeypatch)
+    assert srv.measured_force_violations == 1 and replies[-1]["applied"]["force_scale"] > 0
+    srv.close()
+    srv, replies = _play_loose_episode(True, monkeypatch)
+    assert [r["status"]["force_release"] for r in replies] == [False] * 6 + [True]
+    assert replies[-1]["applied"]["force_scale"] == 0.0
+    assert srv.measured_force_violations == 0 and srv.stats["force_releases"] == 1
+    assert replies[-1]["status"]["lost"]  # the object was lost either way (slip 19 mm)
+    srv.close()

@@ -492,7 +492,11 @@ class HandServer:
     Force limiting: targets are clamped to ``max_grasp_force`` / ``max_finger_force``, then
     scaled down, all fingertips together (so force closure keeps its balance), so that the
     measured normal force each fingertip reported per N of target in the last period,
-    times its new target, stays within ``max_finger_force``. A backend that cannot obey
+    times its new target, stays within ``max_finger_force``. A period that ends with a
+    fingertip above ``max_finger_force + force_tolerance`` anyway (a force the targets do not
+    cause: a loose object pressed onto one fingertip by the hand's motion) is followed by a
+    force release (zero targets, no acceleration); if that does not bring it down, the episode
+    ends with the hand open (PROTOCOL.md, "Force release"). A backend that cannot obey
     (``obeys_commands = False``: replay) has the forces it serves clipped to the limit instead.
     """
 
@@ -508,6 +512,11 @@ class HandServer:
         self._shares_known = shares is not None
         self._shares = np.asarray(shares, float) if shares is not None else np.ones(nf)
         self._gain = 1.0  # measured peak normal force per N of the squeeze's predicted peak
+        # a period that ended with a fingertip above max_finger_force + force_tolerance: the
+        # targets did not explain the force (a loose object shoved or pressed by the hand's own
+        # motion, a wedge), so the next period opens the hand instead of scaling the targets
+        self._release = False
+        self._last_velocity = np.zeros(6)  # the last period's applied velocity command
         self.force_watch = OverLimitWatch(
             nf, self.cfg.max_finger_force + self.cfg.force_tolerance, backend.timing["window"]
         )
@@ -545,7 +554,8 @@ class HandServer:
         self.stats = {"requests": 0, "errors": 0, "steps": 0, "holds": 0, "safe_periods": 0,
                       "safe_entries": 0, "busy": 0, "unauthorized": 0, "foreign": 0,
                       "dropped_periods": 0, "force_limited": 0, "over_limit_periods": 0,
-                      "served_clipped": 0}  # fmt: skip
+                      "served_clipped": 0, "force_releases": 0,
+                      "force_limit_ends": 0}  # fmt: skip
 
     @property
     def period(self) -> float:
@@ -742,6 +752,8 @@ class HandServer:
         self.missed_periods = 0
         self._safe_run = 0
         self.force_watch.reset()
+        self._release = False
+        self._last_velocity = np.zeros(6)
         self._learn(obs, None, 1.0)
         self._last_force = np.minimum(np.asarray(obs["applied_finger_forces"], dtype=float),
                                       self.cfg.max_finger_force)  # fmt: skip
@@ -807,40 +819,65 @@ class HandServer:
     def _drive(self, velocity, grasp, fingers) -> tuple[dict, bool, float]:
         """One backend period with the force targets scaled (all together) so that the
         predicted measured normal force of every fingertip stays within max_finger_force;
-        returns (observation, whether the targets were lowered, the scale)."""
+        returns (observation, whether the targets were lowered, the scale).
+
+        After a period that ended with a fingertip above ``max_finger_force + force_tolerance``
+        (the targets, already limited, did not explain the force) this period is a **force
+        release** instead: zero targets (the hand opens) and the last velocity kept (no
+        acceleration, which is what pressed a loose object onto one fingertip); if a fingertip
+        is still above the limit at the end of the release, the episode ends (``lost``)."""
         limit = self.cfg.max_finger_force
-        targets = self._shares * grasp if grasp is not None else np.asarray(fingers, float)
-        predicted = self._gain * _squeeze_peak(targets)  # N: the largest expected normal force
-        scale = min(1.0, limit / predicted) if predicted > limit else 1.0
+        release = self._release and getattr(self.backend, "obeys_commands", True)
+        if release:
+            scale = 0.0
+            velocity = self._last_velocity.copy()
+            self.stats["force_releases"] += 1
+        else:
+            targets = self._shares * grasp if grasp is not None else np.asarray(fingers, float)
+            predicted = self._gain * _squeeze_peak(targets)  # N: the largest expected force
+            scale = min(1.0, limit / predicted) if predicted > limit else 1.0
         if grasp is not None:
             grasp = grasp * scale
         else:
             fingers = fingers * scale
         obs = self.backend.step(velocity, grasp, fingers)
+        self._last_velocity = np.asarray(velocity, dtype=float).copy()
         self._serve_clipped(obs)
-        self._learn(obs, grasp, scale)
+        over_at_end = self._learn(obs, grasp, scale)
+        self._release = over_at_end and not release
+        if over_at_end and release:
+            # the open hand still presses above its limit: nothing the server commands lowers
+            # it (a wedged object); the episode ends with the hand open
+            obs["lost"] = True
+            obs["force_limit_end"] = True
+            self.stats["force_limit_ends"] += 1
+        obs["force_release"] = release
         limited = scale < 1.0
         self.stats["force_limited"] += int(limited)
         self._last_force = np.minimum(np.asarray(obs["applied_finger_forces"], dtype=float),
                                       limit)  # fmt: skip
         return obs, limited, scale
 
-    def _learn(self, obs: dict, grasp: float | None, scale: float) -> None:
+    def _learn(self, obs: dict, grasp: float | None, scale: float) -> bool:
         """Update the limiter's model from the period just run: the measured peak normal force
         per N of the squeeze's predicted peak (at least 1: never trust a fingertip to press less
-        than its target), and each fingertip's share of F*; feed the violation watch."""
+        than its target), and each fingertip's share of F*; feed the violation watch. Returns
+        whether a fingertip ended the period above ``max_finger_force + force_tolerance``."""
         normal = measured_normal(obs["force"], self._normals)
         over = self.force_watch.update(normal)
         self.stats["over_limit_periods"] += int(over > 0)
         obs["over_limit"] = over
         if not getattr(self.backend, "obeys_commands", True):
-            return  # replayed forces do not answer our targets
+            return False  # replayed forces do not answer our targets
+        last = np.nan_to_num(np.asarray(normal, dtype=float)[-1], nan=-np.inf)
+        over_at_end = bool((last > self.force_watch.threshold).any())
         applied = np.asarray(obs["applied_finger_forces"], dtype=float)
         peak = _squeeze_peak(applied)
         if peak > 0.5 and np.isfinite(normal).any():  # N: below it the ratio is noise
             self._gain = max(1.0, float(np.nanmax(normal)) / peak)
         if grasp is not None and grasp > 0.5 and not self._shares_known:
             self._shares = np.maximum(self._shares, applied / grasp)
+        return over_at_end
 
     def _serve_clipped(self, obs: dict) -> None:
         """A backend that cannot obey (replay) never serves a fingertip force above the
@@ -873,7 +910,9 @@ class HandServer:
             "status": {"lost": bool(obs["lost"]), "reset": reset, "state": self.state,
                        "missed_periods": missed, "internal": internal,
                        "received": received, "over_limit": int(obs.get("over_limit", 0)),
-                       "force_violations": self.measured_force_violations},
+                       "force_violations": self.measured_force_violations,
+                       "force_release": bool(obs.get("force_release", False)),
+                       "force_limit_end": bool(obs.get("force_limit_end", False))},
             "privileged": obs.get("privileged") or None,
         })  # fmt: skip
 
