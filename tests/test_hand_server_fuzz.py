@@ -2,8 +2,10 @@
 
 Random bytes, flipped and cut-short valid messages, wrong types, long strings, oversized
 messages, version and sequence abuse and a second peer's hellos, interleaved with an owner's valid
-hello / reset / command traffic, driven through ``HandServer.handle`` (no sockets: fast and
-deterministic), plus a short part over a real socket. Afterwards: no call raised, every reply
+hello / reset / command traffic (``VALID_SHARE`` of the messages: >= 400 sim periods per 10,000,
+a motion over the whole velocity range, forces far above the limits), driven through
+``HandServer.handle`` (no sockets: fast and deterministic), plus a short part over a real
+socket. Afterwards: no call raised, every reply
 decodes on the client side with every string within the protocol's limit, the session recording
 reads back, and the measured fingertip normal force in it never stayed above
 ``max_finger_force + force_tolerance`` for longer than one control period.
@@ -19,6 +21,7 @@ from pathlib import Path
 
 import msgpack
 import numpy as np
+import pytest
 import zmq
 
 from envs.hardware.protocol import MAX_MESSAGE_BYTES, MAX_STRING, decode, encode
@@ -35,17 +38,49 @@ from envs.hardware.server import (
 
 LIMIT, TOLERANCE = 8.0, 1.0  # N: the fuzzed servers' fingertip limit and its tolerance
 OWNER, INTRUDER = b"owner-0000000000", b"intruder-0000000"
+# the owner's share of the messages: a realistic client's traffic (>= 400 sim periods per 10,000
+# messages, velocities over their whole range), the rest is abuse
+VALID_SHARE = 0.07
 
 
-def _valid_command(rng, seq: int, step: int, nf: int) -> dict:
+VELOCITY_LIMITS = np.array([0.5] * 3 + [3.0] * 3)  # m/s, rad/s: ServerConfig's defaults
+
+
+def _valid_command(rng, seq: int, step: int, nf: int, velocity=None) -> dict:
+    """A command as a client sends it: ``velocity`` (a motion over the whole velocity range,
+    see ``_next_velocity``; random when not given, sometimes beyond the limits), F* or per-finger
+    targets, often far above every limit, sometimes negative or unbalanced."""
+    if velocity is None:
+        velocity = rng.uniform(-1.2, 1.2, 6) * VELOCITY_LIMITS
     msg = {"type": "command", "seq": seq, "step": step, "deadline": None,
-           "velocity": rng.uniform(-0.1, 0.1, 6) * rng.choice([0.0, 1.0, 10.0]),
-           "grasp_force": None, "finger_forces": None}  # fmt: skip
-    if rng.random() < 0.7:
-        msg["grasp_force"] = float(rng.uniform(-5.0, 40.0))  # often far above every limit
-    else:
-        msg["finger_forces"] = rng.uniform(-5.0, 40.0, nf if rng.random() < 0.9 else nf + 1)
+           "velocity": np.asarray(velocity, float), "grasp_force": None,
+           "finger_forces": None}  # fmt: skip
+    r = rng.random()
+    if r < 0.75:
+        msg["grasp_force"] = float(rng.uniform(2.0, 40.0))  # often far above every limit
+    elif r < 0.8:
+        msg["grasp_force"] = float(rng.uniform(-5.0, 2.0))  # too little to hold, or negative
+    elif r < 0.95:  # per-finger targets near force closure (thumb 1.5 F*, fingers 0.75 F*)
+        f = rng.uniform(2.0, 40.0) * np.array([1.5] + [0.75] * (nf - 1))
+        msg["finger_forces"] = f * rng.uniform(0.7, 1.3, nf)
+    else:  # unbalanced, negative, or the wrong count
+        msg["finger_forces"] = rng.uniform(-5.0, 40.0, nf if rng.random() < 0.8 else nf + 1)
     return msg
+
+
+def _next_velocity(rng, v: np.ndarray) -> np.ndarray:
+    """The next period's velocity of a client's motion: a random walk over the whole range
+    (steps of 15% of the limit per axis), with jumps anywhere in it (10%), stops (5%) and values
+    beyond the limits (the caller's: the server clamps them)."""
+    r = rng.random()
+    if r < 0.1:
+        v = rng.uniform(-1.0, 1.0, 6) * VELOCITY_LIMITS
+    elif r < 0.15:
+        v = np.zeros(6)
+    else:
+        v = np.clip(v + rng.normal(0.0, 0.15, 6) * VELOCITY_LIMITS, -VELOCITY_LIMITS,
+                    VELOCITY_LIMITS)  # fmt: skip
+    return v
 
 
 def _garbage(rng, template: bytes) -> tuple[bytes, bytes]:
@@ -119,15 +154,19 @@ def run_fuzz(backend, n: int, seed: int, record_dir: str | Path) -> dict:
         return msg
 
     send(OWNER, encode({"type": "hello", "client": "owner"}))
+    velocity = np.zeros(6)
     while counts["messages"] < n:
         r = rng.random()
-        if r < 0.03:  # the owner's valid traffic
+        if r < VALID_SHARE:  # the owner's valid traffic
             if not running or rng.random() < 0.005:
                 seq += 1
                 msg = {"type": "reset", "seq": seq, "seed": int(rng.integers(0, 2**32))}
+                velocity = np.zeros(6)
             else:
                 seq += 1
-                msg = _valid_command(rng, seq, step, nf)
+                velocity = _next_velocity(rng, velocity)
+                beyond = 1.3 if rng.random() < 0.05 else 1.0  # the server clamps it
+                msg = _valid_command(rng, seq, step, nf, velocity * beyond)
             reply = send(OWNER, encode(msg))
             if reply is None:
                 continue
@@ -139,7 +178,7 @@ def run_fuzz(backend, n: int, seed: int, record_dir: str | Path) -> dict:
                 if reply["code"] == "no_session":  # the intruder took over: say hello again
                     send(OWNER, encode({"type": "hello", "client": "owner", "takeover": True}))
                     seq = 0
-        elif r < 0.0325:  # the owner says bye or hello mid-episode (through the safe state)
+        elif r < VALID_SHARE + 0.0025:  # the owner says bye or hello mid-episode (safe state)
             again = {"type": "bye"} if rng.random() < 0.5 else {"type": "hello", "client": "o"}
             send(OWNER, encode(again))
             send(OWNER, encode({"type": "hello", "client": "owner"}))
@@ -173,10 +212,9 @@ def _recorded_force_violations(path: Path, backend) -> dict:
             "peak_measured_force": round(watch.peak, 3)}  # fmt: skip
 
 
-def _replay_recording(tmp: Path) -> Path:
+def _replay_recording(tmp: Path, sim: SimBackend) -> Path:
     """A short sim session to replay, recorded with a 15 N limit (so its forces exceed 8 N)."""
-    srv = HandServer(SimBackend(mass=0.9), ServerConfig(address="inproc://fuzz-rec",
-                                                        record_dir=str(tmp)))  # fmt: skip
+    srv = HandServer(sim, ServerConfig(address="inproc://fuzz-rec", record_dir=str(tmp)))
     peer = b"recorder"
     srv.handle(peer, encode({"type": "hello", "client": "r"}))
     srv.handle(peer, encode({"type": "reset", "seq": 1, "seed": 0}))
@@ -196,14 +234,22 @@ def _check(counts: dict, n: int) -> None:
     assert counts["observations"] > 100, counts  # the valid traffic did drive the hand
 
 
-def test_fuzz_10000_messages_against_the_sim_backend(tmp_path):
-    counts = run_fuzz(SimBackend(mass=0.9), 10_000, seed=0, record_dir=tmp_path / "sim")
+@pytest.fixture(scope="module")
+def sim():
+    """One simulated hand for the module's servers (building it costs seconds; every episode
+    starts from a seeded reset)."""
+    return SimBackend(mass=0.9)
+
+
+def test_fuzz_10000_messages_against_the_sim_backend(tmp_path, sim):
+    counts = run_fuzz(sim, 10_000, seed=0, record_dir=tmp_path / "sim")
     _check(counts, 10_000)
     assert counts["stats"]["force_limited"] > 0  # the limiter had work to do
+    assert counts["stats"]["steps"] >= 400, counts["stats"]  # a realistic client's traffic
 
 
-def test_fuzz_10000_messages_against_the_replay_backend(tmp_path):
-    path = _replay_recording(tmp_path / "rec")
+def test_fuzz_10000_messages_against_the_replay_backend(tmp_path, sim):
+    path = _replay_recording(tmp_path / "rec", sim)
     assert read_recording(path)[1]
     counts = run_fuzz(ReplayBackend(path, loop=True), 10_000, seed=1,
                       record_dir=tmp_path / "replay")  # fmt: skip
@@ -211,11 +257,10 @@ def test_fuzz_10000_messages_against_the_replay_backend(tmp_path):
     assert counts["stats"]["served_clipped"] > 0  # recorded above 8 N, served at most 8 N
 
 
-def test_fuzz_over_the_socket(tmp_path):
+def test_fuzz_over_the_socket(tmp_path, sim):
     """The same abuse through ZeroMQ: every message answered within 2 s, every reply decodes."""
     rng = np.random.default_rng(2)
-    server = HandServer(SimBackend(mass=0.9), ServerConfig(address="tcp://127.0.0.1:*",
-                                                           record_dir=str(tmp_path)))  # fmt: skip
+    server = HandServer(sim, ServerConfig(address="tcp://127.0.0.1:*", record_dir=str(tmp_path)))
     stop = threading.Event()
     thread = threading.Thread(target=server.serve, kwargs={"stop": stop.is_set}, daemon=True)
     thread.start()

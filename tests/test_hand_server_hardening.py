@@ -545,3 +545,14 @@ def test_sim_loose_object_on_the_thumb_is_released_within_a_period(monkeypatch):
     assert srv.measured_force_violations == 0 and srv.stats["force_releases"] == 1
     assert replies[-1]["status"]["lost"]  # the object was lost either way (slip 19 mm)
     srv.close()
+
+
+def test_an_array_whose_dtype_is_a_list_is_malformed_not_a_crash():
+    """Found by the fuzz (seed 3): a flipped byte turned a velocity's dtype into a list."""
+    srv = server()
+    start(srv)
+    raw = msgpack.packb({"v": 1, "type": "command", "seq": 2, "step": 0, "deadline": None,
+                         "velocity": {"nd": [["f8"], [6]], "b": bytes(48)}, "grasp_force": 1.0,
+                         "finger_forces": None})  # fmt: skip
+    reply = decode(srv.handle(A, raw))
+    assert reply["type"] == "error" and reply["code"] == "malformed", reply

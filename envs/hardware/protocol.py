@@ -88,6 +88,7 @@ def _unpack_array(d: dict, field: str) -> np.ndarray:
     if (
         not isinstance(spec, list)
         or len(spec) != 2
+        or not isinstance(spec[0], str)  # a list or map here is unhashable: TypeError
         or spec[0] not in _DTYPES
         or not isinstance(spec[1], list)
         or len(spec[1]) > _MAX_DIMS
