@@ -539,3 +539,23 @@ def test_spawned_sim_server_stops_with_the_env():
     assert len(steps(env, 2)) == 2
     env.close()
     assert proc.proc.wait(10) is not None
+
+
+def test_spawned_sim_server_applies_the_whole_force_range_as_the_sim_env():
+    """At F* = 14 N the thumb's target is 21 N: a spawned server's finger limit must not scale it
+    down (under the server's default 15 N limit the thumb measured 15.1 N, the sim's 21.4 N)."""
+    from tensordict.nn import TensorDictSequential
+
+    from envs.hardware.env import make_env
+    from torchrl_energy.baselines import FixedForce
+    from torchrl_energy.motion import MotionPolicy, NominalMotion
+
+    policy = TensorDictSequential(MotionPolicy(NominalMotion("z_lift"), 0.1), FixedForce(14.0))
+    forces = []
+    for env in (make_sim_env(mass=0.9, duration=1.0, seed=0),
+                make_env(mass=0.9, duration=1.0, seed=0, spawn="sim")):  # fmt: skip
+        td = env.rollout(10, policy, break_when_any_done=True)
+        forces.append(td["next", "tactile", "force"].norm(dim=-1)[3:].mean((0, 1)))
+        env.close()
+    assert forces[0][0] > 20.0  # the thumb carries 1.5 F*
+    torch.testing.assert_close(forces[1], forces[0], rtol=1e-3, atol=1e-3)

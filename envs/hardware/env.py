@@ -51,6 +51,10 @@ from torchrl_energy.motion import NominalMotion
 
 __all__ = ["HardwareHandEnv", "SimServerProcess", "make_env"]
 
+# a spawned sim server's per-fingertip force limit, N: twice the thumb's largest target (1.5 x the
+# 15 N of F*'s bound), so the limiter never binds where the direct sim env has no limit
+SPAWNED_MAX_FINGER_FORCE = 45.0
+
 
 class HardwareHandEnv(EnvBase):
     """A hand behind a hand server, batch size () (see the module docstring).
@@ -308,7 +312,9 @@ def make_env(
 
     ``spawn="sim"`` starts a sim server first (object ``mass``, fingertip ``sensor`` preset,
     ``server_args`` extra ``serve sim`` options) and connects to it; otherwise ``sensor`` is the
-    hand's business and is ignored. ``truth=False`` uses no ground truth at all, as on a real
+    hand's business and is ignored. A spawned server's fingertip force limit is
+    ``SPAWNED_MAX_FINGER_FORCE`` unless ``server_args`` sets ``--max-finger-force`` (a real
+    hand's server sets its own). ``truth=False`` uses no ground truth at all, as on a real
     hand without a scale: the weighed ``mass`` is not reported, and a spawned sim server runs
     with ``--no-truth``. ``shape``, ``size``, ``friction`` and ``com_offset`` (the task's object)
     go to a spawned sim server; a real hand's object is what it is, and they are ignored.
@@ -323,6 +329,11 @@ def make_env(
                 "--sensor", sensor or "ideal", *(server_args or [])]  # fmt: skip
         if not truth:
             args.append("--no-truth")
+        if "--max-finger-force" not in args:
+            # the thumb's target is 1.5 F*: under the server's default 15 N finger limit every F*
+            # above 10 N would be scaled down here and not in env=sim (measured at F* = 14 N: the
+            # thumb 15.1 vs 21.4 N); a spawned sim server lets the action's whole range through
+            args += ["--max-finger-force", f"{SPAWNED_MAX_FINGER_FORCE:g}"]
         for flag, value in (("--shape", shape), ("--friction", friction)):
             if value is not None:
                 args += [flag, f"{value:g}" if isinstance(value, float) else str(value)]
