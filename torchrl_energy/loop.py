@@ -453,10 +453,6 @@ def _check_control_period(env: EnvBase, period: float, env_name: str) -> None:
         )
 
 
-def _finite(x: float, digits: int) -> float | None:
-    return round(x, digits) if math.isfinite(x) else None
-
-
 def grasp_duration(traj: TensorDictBase, control_period: float) -> float:
     """How long a trial held the object, s, from the env's own done flags (no ground truth).
 
