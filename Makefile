@@ -25,7 +25,7 @@ test: setup
 	$(VPY) -m pytest -q
 
 # The main job on the embedded default: learn grasp-force control from scratch in simulation
-# (0.9 kg cuboid, Z-lift, tactile energy + Fourier model + pMPC), a few minutes on one core.
+# (0.9 kg cuboid, Z-lift, tactile energy + Fourier model + pMPC), 10 trials in 1-3 minutes.
 demo: setup
 	$(VENV)/bin/torchrl-energy train run_name=demo loop.trials=10 loop.success_trials=0
 
