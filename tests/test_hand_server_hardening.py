@@ -3,15 +3,14 @@
 
 from __future__ import annotations
 
-import contextlib
 import math
-import threading
 import time
 from pathlib import Path
 
 import msgpack
 import numpy as np
 import pytest
+from test_hardware import running
 
 from envs.hardware import HardwareClient, HardwareError
 from envs.hardware.hands import load_hand
@@ -81,18 +80,6 @@ def start(srv, peer=A, **hello) -> None:
     assert ask(srv, peer, type="reset", seq=1, seed=0)["type"] == "observation"
 
 
-@contextlib.contextmanager
-def serving(srv: HandServer):
-    stop = threading.Event()
-    thread = threading.Thread(target=srv.serve, kwargs={"stop": stop.is_set}, daemon=True)
-    thread.start()
-    try:
-        yield srv
-    finally:
-        stop.set()
-        thread.join(10)
-
-
 # --- 2: a second client cannot take an owned session ---
 def test_hijack_a_second_client_gets_busy_and_the_hand_is_unaffected():
     backend = FakeBackend()
@@ -156,7 +143,7 @@ def test_hello_must_present_the_token_and_the_recording_never_holds_it(tmp_path)
 def test_client_and_env_pass_the_token_over_the_socket():
     from envs.hardware.env import HardwareHandEnv
 
-    with serving(server(SimBackend(mass=0.5), address="tcp://127.0.0.1:*", token=TOKEN)) as srv:
+    with running(server(SimBackend(mass=0.5), address="tcp://127.0.0.1:*", token=TOKEN)) as srv:
         with pytest.raises(HardwareError) as info:
             HardwareClient(srv.endpoint, timeout=1.0).connect()
         assert info.value.code == ErrorCode.UNAUTHORIZED
@@ -247,7 +234,7 @@ def test_watchdog_hang_a_slow_backend_still_answers_within_a_second():
     # 20 ms a step against a 1 ms period (speed 100): the old loop never left the catch-up
     srv = server(FakeBackend(delay=0.02), address="tcp://127.0.0.1:*", realtime=True,
                  speed=100.0, grace=5.0)  # fmt: skip
-    with serving(srv):
+    with running(srv):
         client = HardwareClient(srv.endpoint, timeout=1.0, retries=0)
         client.connect()
         client.reset(seed=0)

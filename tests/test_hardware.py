@@ -29,10 +29,8 @@ HOLD = torch.tensor([0.0, 0.0, 0.05, 0.0, 0.0, 0.0, 6.0])  # lift at 5 cm/s, F* 
 
 
 @contextlib.contextmanager
-def serving(backend=None, **cfg):
-    """A hand server in a thread of this process."""
-    cfg.setdefault("address", "tcp://127.0.0.1:*")
-    server = HandServer(backend or SimBackend(mass=0.5), ServerConfig(**cfg))
+def running(server: HandServer):
+    """``server`` serving in a thread of this process until the block ends."""
     stop = threading.Event()
     thread = threading.Thread(target=server.serve, kwargs={"stop": stop.is_set}, daemon=True)
     thread.start()
@@ -41,6 +39,14 @@ def serving(backend=None, **cfg):
     finally:
         stop.set()
         thread.join(10)
+
+
+@contextlib.contextmanager
+def serving(backend=None, **cfg):
+    """A hand server (``backend``, ``ServerConfig(**cfg)``) in a thread of this process."""
+    cfg.setdefault("address", "tcp://127.0.0.1:*")
+    with running(HandServer(backend or SimBackend(mass=0.5), ServerConfig(**cfg))) as server:
+        yield server
 
 
 def steps(env, n, action=HOLD):
