@@ -288,13 +288,22 @@ class PMPC(TensorDictModuleBase):
         scale = math.sqrt(2.0 / model.num_features)
         c_mat, c_off = self._terms(m_ref.to(model.dtype))  # [*B, J, D], [*B, J]
         ale = torch.exp(2 * model.log_noise) * model.out_std**2
+        # Features as one sine: sin(a + pi/2) = cos(a), and a last feature sin(pi/2) = 1 whose
+        # output weights are the mean delta, so that a rollout step is two matrix products, one
+        # in-place sine and a clamp (half the ops of cos, sin, concatenate, add).
+        wx = (w[:, :dx] / s_in[:dx]).T  # [D, K]
+        zeros_d = torch.zeros(dx, 1, dtype=wx.dtype)
+        wf = w[:, -1] / s_in[-1]  # [K]
+        proj_v = velocity.to(w.dtype) @ (w[:, dx:-1] / s_in[dx:-1]).T - (m_in / s_in) @ w.T
+        quarter = torch.full_like(proj_v[..., :1], 0.5 * math.pi)
+        out = (weights * (model.out_std[:, None] * scale)).transpose(-1, -2)  # [P, M, D]
+        bias = model.out_mean.expand(out.shape[0], 1, dx)
         prep = {
             "x0": x0,
-            "wx": (w[:, :dx] / s_in[:dx]).T,  # [D, K]
-            "wf": w[:, -1] / s_in[-1],  # [K]
-            "proj_v": velocity.to(w.dtype) @ (w[:, dx:-1] / s_in[dx:-1]).T - (m_in / s_in) @ w.T,
-            "out": (weights * (model.out_std[:, None] * scale)).transpose(-1, -2),  # [P, M, D]
-            "out_mean": model.out_mean,
+            "wx": torch.cat([wx, wx, zeros_d], -1),  # [D, M + 1]
+            "wf": torch.cat([wf, wf, wf.new_zeros(1)]),  # [M + 1]
+            "proj_v": torch.cat([proj_v + 0.5 * math.pi, proj_v, quarter], -1),  # [*B, H, M + 1]
+            "out": torch.cat([out, bias], -2),  # [P, M + 1, D]
             "c": c_mat,
             "b": c_off,
             "ale_cost": ((c_mat**2) * ale).sum((-1, -2)),  # [*B]
@@ -308,27 +317,33 @@ class PMPC(TensorDictModuleBase):
 
         The loop over the horizon is what a planning call spends its time in, so it is written as
         few large ops: the candidates of every batch element in one row dimension N, the inputs'
-        share of every step's phases computed once per call, one fused multiply-add for the next
-        state, the cost of all H imagined states after the loop (a planning call of the recipe's
-        CEM: 9.4 -> 7.6 ms, side by side on the same inputs)."""
-        out = prep["out"]  # [P, M, D]
+        share of every step's phases computed once per call, the features as one in-place sine
+        (with the mean delta as a constant feature, see ``_prepare``), one fused multiply-add for
+        the next state, the first step's features shared by all particles, and the cost of all H
+        imagined states after the loop."""
+        out = prep["out"]  # [P, M + 1, D]
         p, dim = out.shape[0], out.shape[-1]
         forces = forces.to(prep["x0"].dtype)
         lead = forces.shape[:-1]  # [*B, C]
         n = math.prod(lead)
-        # phases of every step without the state term: [H, N, K]
-        phase = prep["proj_v"].unsqueeze(-3) + forces.unsqueeze(-1) * prep["wf"]  # [*B, C, H, K]
+        # phases of every step without the state term: [H, N, M + 1]
+        phase = prep["proj_v"].unsqueeze(-3) + forces.unsqueeze(-1) * prep["wf"]
         phase = phase.reshape(n, self.horizon, -1).transpose(0, 1).contiguous()
-        wx = prep["wx"]  # [D, K]
-        x = prep["x0"].unsqueeze(-2).expand(*lead, dim).reshape(1, n, dim).expand(p, n, dim)
-        lo, hi, mean = prep["lo"], prep["hi"], prep["out_mean"]
+        wx = prep["wx"]  # [D, M + 1]
+        x = prep["x0"].unsqueeze(-2).expand(*lead, dim).reshape(n, dim)
+        lo, hi = prep["lo"], prep["hi"]
+        grad = torch.is_grad_enabled()  # the sine's backward needs its input kept
         xs = []
         for h in range(self.horizon):
-            proj = torch.matmul(x, wx).add_(phase[h])  # [P, N, K]
-            feat = torch.cat([proj.cos(), proj.sin()], -1)  # [P, N, M]
+            # the first step starts every particle from the same state: its features are
+            # computed once for all particles ([N, M + 1]), broadcast in the product below
+            proj = torch.matmul(x, wx).add_(phase[h])  # [P, N, M + 1] ([N, M + 1] at h = 0)
+            feat = proj.sin() if grad else proj.sin_()  # [cos, sin, 1] of the projections
+            if h == 0:
+                x, feat = x.expand(p, n, dim), feat.expand(p, *feat.shape)
             # imagined states stay inside the range seen in the data: a delta model chained over
             # the horizon otherwise drifts where it has no data and its costs are meaningless
-            x = torch.baddbmm(x + mean, feat, out).clamp_(lo, hi)
+            x = torch.baddbmm(x, feat, out).clamp_(lo, hi)
             xs.append(x)
         states = torch.stack(xs).reshape(self.horizon, p, *lead, dim)  # [H, P, *B, C, D]
         e = torch.matmul(states, prep["c"].transpose(-1, -2)) - prep["b"].unsqueeze(-2)
