@@ -48,3 +48,22 @@ def test_rerun_logger_writes_a_valid_recording(tmp_path):
     frames = _chunk_rows(dump, "/frames")
     assert len(frames) == 2  # one image per frame, each [H, W, C] = [8, 6, 3]
     assert all("width: 6, height: 8" in r and "color_model: 2" in r for r in frames)
+
+
+def test_learning_plot_keeps_its_size_and_panels(tmp_path):
+    # fixed margins replaced tight_layout: the PNG keeps the size that dpi 110 gives the figure
+    from PIL import Image
+
+    from torchrl_energy.plots import plot_learning
+
+    rows = [
+        {"interaction_time": 3.0 * (k + 1), "grasp_duration": 3.0 * k, "mean_force": 8.0 - k,
+         "mass_estimate_final": 0.9 + 0.01 * k, "true_mass": 0.9, "max_slip_mm": 1.0 / (k + 1)}
+        for k in range(4)
+    ]  # fmt: skip
+    plot_learning([rows], tmp_path / "one.png", title="run")
+    plot_learning([rows, rows[:2]], tmp_path / "two.png", labels=["a", "b"])
+    no_slip = [{**r, "max_slip_mm": None} for r in rows]
+    plot_learning([no_slip], tmp_path / "three.png")
+    sizes = [Image.open(tmp_path / f"{n}.png").size for n in ("one", "two", "three")]
+    assert sizes == [(1892, 418), (1892, 418), (1419, 418)]  # 4.3 in per panel x 3.8 in

@@ -8,6 +8,11 @@ from pathlib import Path
 
 __all__ = ["load_metrics", "plot_learning"]
 
+# the figure's margins and the gap between panels, inches: room for the tick labels and the
+# axis labels (tight_layout put 0.63 in left, 0.15 right, 0.59 bottom, 0.47 top with a title
+# and 0.30 without, 0.85 between panels for the labels of this figure's metrics)
+_LEFT, _RIGHT, _BOTTOM, _TOP, _TOP_TITLED, _GAP = 0.7, 0.15, 0.6, 0.3, 0.47, 0.9
+
 
 def load_metrics(run_dir: str | Path) -> list[dict]:
     path = Path(run_dir) / "metrics.jsonl"
@@ -26,11 +31,9 @@ def plot_learning(
     """Grasp duration, mass estimate, force and (where ground truth measured it) slip vs
     interaction time; one line per run (labelled with ``labels``), and with several runs the
     median and interquartile band per trial index over the runs that reached it."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
     import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     panels = [
         ("grasp_duration", "grasp duration (s)"),
@@ -39,7 +42,18 @@ def plot_learning(
     ]
     if any(r.get("max_slip_mm") is not None for rows in runs for r in rows):
         panels.append(("max_slip_mm", "max slip (mm, ground truth)"))
-    fig, axes = plt.subplots(1, len(panels), figsize=(4.3 * len(panels), 3.8))
+    # a Figure of its own, not pyplot's: no global figure registry to add to and close, and
+    # nothing carried from one redraw to the next. Fixed margins instead of tight_layout, which
+    # laid out every tick label and text in an extra pass (0.4 of the redraw's 1.1 s of CPU)
+    width, height = 4.3 * len(panels), 3.8
+    fig = Figure(figsize=(width, height))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, len(panels))
+    fig.subplots_adjust(
+        left=_LEFT / width, right=1 - _RIGHT / width, bottom=_BOTTOM / height,
+        top=1 - (_TOP_TITLED if title else _TOP) / height,
+        wspace=_GAP * len(panels) / (width - _LEFT - _RIGHT - _GAP * (len(panels) - 1)),
+    )  # fmt: skip
     labels = labels or [None] * len(runs)
     for ax, (key, label) in zip(axes, panels, strict=True):
         for rows, name in zip(runs, labels, strict=True):
@@ -73,7 +87,8 @@ def plot_learning(
         ax.set_xlabel("interaction time (s)")
         ax.set_ylabel(label)
         ax.grid(alpha=0.3)
-    fig.suptitle(title)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    if title:
+        fig.suptitle(title)
+    # zlib level 1, not PIL's default 6: the same pixels, encoded in 64 instead of 85 ms, in a
+    # file 10% larger
+    fig.savefig(path, dpi=110, pil_kwargs={"compress_level": 1})
