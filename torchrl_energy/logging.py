@@ -15,6 +15,7 @@ hyperparameters; videos as image sequences), for users who plug it into their ow
 from __future__ import annotations
 
 import re
+import time
 from pathlib import Path
 
 import numpy as np
@@ -83,6 +84,7 @@ class RunRecorder:
             self.path.rename(old)
             self.earlier = old
         self.rec = rr.RecordingStream("torchrl-energy")
+        self._trial: int | None = None  # the trial timeline's value, once a trial set it
         self.rec.save(str(self.path))
         if object_boxes is not None and len(object_boxes["centers"]):
             # the object's shape, drawn in its own frame: it moves with scene/object's pose
@@ -121,31 +123,65 @@ class RunRecorder:
         obj = truth["object_position"].numpy() if pose else None
         quat = truth["object_orientation"].numpy() if pose else None  # (w, x, y, z)
         times = t0 + nxt["tactile", "time"][:, -1].numpy()
-        names = [f"fingertip {k}" for k in range(contacts.shape[-2])]
-        for i, t in enumerate(times):
-            rec.set_time("interaction", duration=float(t))
-            rec.log("control/grasp_force_N", rr.Scalars([float(force[i])]))
-            if valid[i]:
-                rec.log("energy/mass_estimate_kg", rr.Scalars([float(mass[i])]))
-            rec.log("energy/mass_reference_kg", rr.Scalars([float(ref[i])]))
-            rec.log("energy/applied_power_W", rr.Scalars([float(pa[i])]))
-            rec.log("energy/retained_power_W_per_kg", rr.Scalars([float(pr[i])]))
-            if slip is not None and np.isfinite(slip[i]):
-                rec.log("truth/slip_mm", rr.Scalars([float(slip[i])]))
-            rec.log("scene/contacts", rr.Points3D(contacts[i], radii=0.003, labels=names))
-            rec.log("scene/forces", rr.Arrows3D(origins=contacts[i], vectors=0.005 * forces[i]))
-            if not pose or not np.isfinite(obj[i]).all():
-                continue
-            w, x, y, z = (float(v) for v in quat[i])
-            rec.log(
-                "scene/object",
-                rr.Transform3D(translation=obj[i], quaternion=rr.Quaternion(xyzw=[x, y, z, w])),
+        n_steps, n_tips = contacts.shape[0], contacts.shape[-2]
+        names = [f"fingertip {k}" for k in range(n_tips)]
+        if n_steps:
+            # one send_columns call per entity for the whole trial (a log call per step and
+            # entity cost ~0.4 ms each, 8 s of a 10-trial run); the rows are those the log
+            # calls wrote: the same times (set_time's round(1e9 s) ns), components and timelines
+            # ("trial" from the previous trial's rows on, "log_time" the wall clock)
+            nanos = np.rint(1e9 * times.astype(np.float64)).astype(np.int64)
+            now = np.int64(time.time_ns())
+            every = np.ones(n_steps, dtype=bool)
+
+            def send(entity: str, rows: np.ndarray, columns) -> None:
+                if not rows.any():
+                    return
+                n = int(rows.sum())
+                index = [
+                    rr.TimeColumn("interaction", duration=nanos[rows].astype("timedelta64[ns]")),
+                    rr.TimeColumn("log_time", timestamp=np.full(n, now, "datetime64[ns]")),
+                ]
+                if self._trial is not None:
+                    index.append(rr.TimeColumn("trial", sequence=np.full(n, self._trial)))
+                rec.send_columns(entity, indexes=index, columns=columns)
+
+            def scalars(entity: str, values: np.ndarray, rows: np.ndarray = every) -> None:
+                send(entity, rows, rr.Scalars.columns(scalars=values[rows].astype(np.float64)))
+
+            scalars("control/grasp_force_N", force)
+            scalars("energy/mass_estimate_kg", mass, valid.astype(bool))
+            scalars("energy/mass_reference_kg", ref)
+            scalars("energy/applied_power_W", pa)
+            scalars("energy/retained_power_W_per_kg", pr)
+            if slip is not None:
+                scalars("truth/slip_mm", slip, np.isfinite(slip))
+            per_step = [n_tips] * n_steps
+            points = rr.Points3D.columns(
+                positions=contacts.reshape(-1, 3), labels=names * n_steps
+            ).partition(per_step)
+            send("scene/contacts", every, [*points, *rr.Points3D.columns(radii=[0.003] * n_steps)])
+            arrows = rr.Arrows3D.columns(
+                origins=contacts.reshape(-1, 3), vectors=(0.005 * forces).reshape(-1, 3)
             )
-            if i == 0:
+            send("scene/forces", every, arrows.partition(per_step))
+            if pose:
+                at = np.isfinite(obj).all(-1)
+                pose_at = rr.Transform3D.columns(
+                    translation=obj[at],
+                    quaternion=quat[at][:, [1, 2, 3, 0]],  # xyzw
+                )
+                send("scene/object", at, pose_at)
+                first = np.zeros(n_steps, dtype=bool)
+                first[0] = at[0]
                 rgb = [[255, 0, 0], [0, 255, 0], [0, 0, 255]]
-                axes = rr.Arrows3D(origins=np.zeros((3, 3)), vectors=0.03 * np.eye(3), colors=rgb)
-                rec.log("scene/object/axes", axes)
+                axes = rr.Arrows3D.columns(
+                    origins=np.zeros((3, 3)), vectors=0.03 * np.eye(3), colors=rgb
+                ).partition([3])
+                send("scene/object/axes", first, axes)
+            rec.set_time("interaction", duration=float(times[-1]))
         rec.set_time("trial", sequence=int(row["trial"]))
+        self._trial = int(row["trial"])
         for key in ("grasp_duration", "mean_force", "max_slip_mm", "mass_estimate_final"):
             if row.get(key) is not None:
                 rec.log(f"trials/{key}", rr.Scalars([float(row[key])]))
