@@ -127,6 +127,48 @@ def test_particle_rollouts_equal_the_models_own_prediction_chained(model, batch)
     torch.testing.assert_close(got, want, rtol=1e-9, atol=1e-9)
 
 
+@pytest.mark.parametrize("knots", [1, 3])
+@pytest.mark.parametrize("batch", [(), (2,)])
+def test_forward_mode_gradient_equals_autograd_through_the_rollout(model, knots, batch):
+    """The gradient planner's forward-mode derivative of the particle cost (tangents carried
+    along the rollout) against autograd's backward pass on the same rollout, in float64, with
+    the state clamp active on part of the imagined states (its derivative is zero there)."""
+    planner = PMPC(model, COST, MOTION, particles=5, knots=knots, dtype=torch.float64)
+    g = torch.Generator().manual_seed(3)
+    td = state_td(batch)
+    x0 = td["energy", "state"].double()
+    velocity = planner._horizon_inputs(torch.full(batch, 0.4, dtype=torch.float64))
+    weights = model.sample_weights(5, generator=g)
+    prep = planner._prepare(x0, td["energy", "mass_reference"], velocity, weights)
+    # a narrower state range than the data's: the clamp binds on some steps and particles
+    span = prep["hi"] - prep["lo"]
+    prep["lo"], prep["hi"] = prep["lo"] + 0.3 * span, prep["hi"] - 0.3 * span
+    ctx = {"prep": prep}
+    knots_v = 2 + 10 * torch.rand(*batch, 4, knots, generator=g, dtype=torch.float64)
+    cost, grad = planner._evaluate_with_grad(knots_v, ctx)
+    leaf = knots_v.clone().requires_grad_(True)
+    with torch.enable_grad():
+        want = planner._evaluate(leaf, ctx)
+        want.sum().backward()
+    assert grad.shape == (*batch, 4, knots)
+    torch.testing.assert_close(cost, want.detach(), rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(grad, leaf.grad, rtol=1e-8, atol=1e-8)
+    assert leaf.grad.abs().max() > 1e-3  # a real gradient, not zeros on both sides
+    # the check covers the clamp: the data's own range gives another gradient
+    wide = planner._prepare(x0, td["energy", "mass_reference"], velocity, weights)
+    assert (planner._evaluate_with_grad(knots_v, {"prep": wide})[1] - grad).abs().max() > 1e-6
+
+
+def test_gradient_planner_forward_mode_matches_autograd_planner(model):
+    """The same planning call with the forward-mode gradient and with autograd's (the path the
+    risk term takes, here with a zero-weight risk) chooses the same force."""
+    fast = PMPC(model, COST, MOTION, method="gradient", dtype=torch.float64, seed=4)
+    slow = PMPC(model, COST, MOTION, method="gradient", dtype=torch.float64, seed=4)
+    slow.risk, slow.particles = 1e-300, 8  # a zero-effect risk term forces autograd
+    a, b = fast(state_td((3,))), slow(state_td((3,)))
+    torch.testing.assert_close(a["action"], b["action"], rtol=1e-6, atol=1e-6)
+
+
 @pytest.mark.parametrize("method", ["cem", "gradient"])
 @pytest.mark.parametrize("bounds, active", [((6.5, 9.0), 6.5), ((1.0, 3.0), 3.0)])
 def test_an_optimum_outside_the_bounds_gives_the_nearest_bound(model, method, bounds, active):

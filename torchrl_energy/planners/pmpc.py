@@ -17,8 +17,10 @@ may change by at most ``max_force_change`` N per step from the force applied las
 Methods: ``"cem"`` samples candidate sequences from a Gaussian in force units, clipped to the
 bounds, keeps the elites, refits mean and std (with a floor ``min_std``), warm-started from the
 previous plan shifted by one step. ``"gradient"`` runs Adam on the sequence through the
-differentiable rollout (it opens ``torch.enable_grad()`` itself: collectors run policies under
-no_grad), projecting to the bounds after each step.
+differentiable rollout, projecting to the bounds after each step; with particles and no risk term
+the gradient is carried forward along the rollout (one tangent per knot, no autograd graph),
+otherwise autograd computes it (the planner opens ``torch.enable_grad()`` itself: collectors run
+policies under no_grad).
 
 Safety: the emitted force is always inside ``force_bounds``; if the optimisation yields a
 non-finite value, or no mass reference exists yet (m_ref <= 0 and no ``reference_prior``: the
@@ -389,20 +391,88 @@ class PMPC(TensorDictModuleBase):
             best_cost = torch.where(improved, top.values[..., 0], best_cost)
         return best, best_cost
 
+    def _particle_cost_jvp(self, prep: dict, forces: torch.Tensor):
+        """``_particle_cost`` and its derivative by the knots, in forward mode: [*B, C] and
+        [*B, C, K].
+
+        The decision has K (default 1) knots, so carrying K tangents of the imagined states
+        along the rollout costs about one more rollout, with none of autograd's graph: the
+        derivative of the features is the other half of the same sine (d sin(a + pi/2) =
+        -sin a, d sin a = cos a: no further transcendental), and the clamp passes a derivative
+        only where the state lies inside the data's range. Equal to autograd's gradient to
+        round-off (tested); without the risk term only (its std over particles is not here)."""
+        out = prep["out"]  # [P, M + 1, D]
+        p, dim = out.shape[0], out.shape[-1]
+        interp = self.interp.to(prep["x0"].dtype)  # [K, H]
+        kn = interp.shape[0]
+        forces = forces.to(prep["x0"].dtype)
+        lead = forces.shape[:-1]
+        n = math.prod(lead)
+        half = (prep["wx"].shape[-1] - 1) // 2
+        phase = prep["proj_v"].unsqueeze(-3) + forces.unsqueeze(-1) * prep["wf"]
+        phase = phase.reshape(n, self.horizon, -1).transpose(0, 1).contiguous()
+        wx, wf = prep["wx"], prep["wf"]
+        lo, hi = prep["lo"], prep["hi"]
+        x = prep["x0"].unsqueeze(-2).expand(*lead, dim).reshape(n, dim)
+        dx = None  # d x / d knots: [K, P, N, D]; zero at the start
+        xs, dxs = [], []
+        for h in range(self.horizon):
+            proj = torch.matmul(x, wx).add_(phase[h])
+            dproj = interp[:, h].reshape(kn, *([1] * proj.dim())) * wf  # [K, 1.., M + 1]
+            if dx is not None:
+                dproj = torch.matmul(dx, wx) + dproj
+            feat = proj.sin_()
+            # derivative of sin(proj): [-sin a, cos a, 0] from the features [cos a, sin a, 1]
+            sin_a, cos_a = feat[..., half : 2 * half], feat[..., :half]
+            slope = torch.cat([-sin_a, cos_a, torch.zeros_like(feat[..., -1:])], -1)
+            dfeat = slope * dproj  # [K, (P,) N, M + 1]
+            if h == 0:
+                x, feat = x.expand(p, n, dim), feat.expand(p, *feat.shape)
+                dfeat = dfeat.unsqueeze(1).expand(kn, p, *dfeat.shape[1:])
+            nxt = torch.baddbmm(x, feat, out)
+            step = torch.matmul(dfeat, out)  # [K, P, N, D]
+            dx = step if dx is None else dx + step
+            dx = dx * ((nxt >= lo) & (nxt <= hi))
+            x = nxt.clamp_(lo, hi)
+            xs.append(x)
+            dxs.append(dx)
+        states = torch.stack(xs).reshape(self.horizon, p, *lead, dim)  # [H, P, *B, C, D]
+        dstates = torch.stack(dxs, 1).reshape(kn, self.horizon, p, *lead, dim)
+        ct = prep["c"].transpose(-1, -2)  # [*B, D, J]
+        e = torch.matmul(states, ct) - prep["b"].unsqueeze(-2)  # [H, P, *B, C, J]
+        de = torch.matmul(dstates, ct)  # [K, H, P, *B, C, J]
+        s2 = self.cost.energy_scale**2
+        total = e.square().sum((0, -1))
+        total = (total + self.horizon * prep["ale_cost"].unsqueeze(-1)) / s2
+        grad = 2 * (e * de).sum((1, -1)) / s2  # [K, P, *B, C]
+        return total.mean(0), grad.mean(1).movedim(0, -1)
+
+    def _evaluate_with_grad(self, knots: torch.Tensor, ctx: dict):
+        """Cost [*B, C] and its gradient by the knots [*B, C, K] (forward mode)."""
+        interp = self.interp.to(knots.dtype)
+        forces = knots @ interp
+        w, fs = self.cost.effort_weight, self.cost.force_scale
+        effort = (w * (forces / fs) ** 2).sum(-1)
+        cost, grad = self._particle_cost_jvp(ctx["prep"], forces)
+        return cost + effort, grad + (2 * w / fs**2) * (forces @ interp.T)
+
     def _gradient(self, mean: torch.Tensor, ctx: dict):
         lo, hi = ctx["knot_lo"], ctx["knot_hi"]
-        with torch.enable_grad():
-            knots = torch.clamp(mean.detach(), lo, hi).clone().requires_grad_(True)
-            opt = torch.optim.Adam([knots], lr=self.learning_rate)
-            for _ in range(self.gradient_steps):
-                opt.zero_grad()
-                self._evaluate(knots.unsqueeze(-2), ctx).sum().backward()
-                opt.step()
-                with torch.no_grad():
-                    knots.copy_(torch.clamp(knots, lo, hi))
-        with torch.no_grad():
-            final = self._evaluate(knots.detach().unsqueeze(-2), ctx).squeeze(-1)
-        return knots.detach(), final
+        knots = torch.clamp(mean.detach(), lo, hi).clone()
+        opt = torch.optim.Adam([knots], lr=self.learning_rate)
+        forward_mode = self.uncertainty == "particles" and not (self.risk and self.particles > 1)
+        for _ in range(self.gradient_steps):
+            if forward_mode:
+                knots.grad = self._evaluate_with_grad(knots.unsqueeze(-2), ctx)[1].squeeze(-2)
+            else:  # moments, or the risk term: autograd through the rollout
+                with torch.enable_grad():
+                    leaf = knots.detach().requires_grad_(True)
+                    self._evaluate(leaf.unsqueeze(-2), ctx).sum().backward()
+                knots.grad = leaf.grad
+            opt.step()
+            knots.copy_(torch.clamp(knots, lo, hi))
+        final = self._evaluate(knots.unsqueeze(-2), ctx).squeeze(-1)
+        return knots, final
 
     # --- policy ---
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
