@@ -9,7 +9,11 @@ warm-start from their previous plan), horizon 10, mass reference 0.9 kg:
 * ``torchrl_cem_p50_ms``: torchrl's ``CEMPlanner`` (64 candidates, 4 iterations, top 8, as ours)
   on ``EnergyModelEnv`` over the same model; ``speedup_vs_torchrl`` = theirs / our CEM (p50);
 * ``cost_ratio_vs_torchrl``: median over states of the expected cost (32 fresh particles) of
-  holding each planner's chosen force over the horizon, ours / theirs (lower is better).
+  holding each planner's chosen force over the horizon, ours / theirs (lower is better);
+* ours runs the recipes' settings (``recipes/planner/cem.yaml``, ``gradient.yaml``: candidates,
+  elites, iterations, particles, steps); ``cem_64x4_p50_ms`` and ``budget_cost_ratio`` are our
+  CEM at torchrl's budget (64 candidates x 4 iterations, top 8) and the expected cost of the
+  recipe's choice over that budget's (median over states, the same judge).
 
     python benchmarks/planner.py [--quick] [--features 256]
 
@@ -84,8 +88,19 @@ def main(argv: list[str] | None = None) -> dict:
             [],
         )
 
-    def run_ours(method: str):
-        planner = PMPC(model, cost, motion, method=method, force_bounds=bounds, seed=0)
+    import yaml
+
+    recipes = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "recipes")
+    settings = {}
+    for method in ("cem", "gradient"):
+        with open(os.path.join(recipes, "planner", f"{method}.yaml")) as f:
+            r = yaml.safe_load(f)
+        keys = ("candidates", "elites", "iterations", "particles", "gradient_steps", "knots")
+        settings[method] = {k: r[k] for k in keys if k in r}
+
+    def run_ours(method: str, **override):
+        kw = {**settings[method], **override}
+        planner = PMPC(model, cost, motion, method=method, force_bounds=bounds, seed=0, **kw)
         lat, forces = [], []
         carry = {}
         planner(step_td(0))  # warm-up
@@ -103,6 +118,7 @@ def main(argv: list[str] | None = None) -> dict:
 
     cem_lat, cem_f = run_ours("cem")
     grad_lat, grad_f = run_ours("gradient")
+    big_lat, big_f = run_ours("cem", candidates=64, iterations=4, elites=8)
 
     menv = EnergyModelEnv(model, motion, cost, force_bounds=bounds)
     theirs = CEMPlanner(menv, planning_horizon=10, optim_steps=4, num_candidates=64, top_k=8)
@@ -124,15 +140,16 @@ def main(argv: list[str] | None = None) -> dict:
     # common evaluator: a constant force over the horizon, 32 fresh particles
     judge = PMPC(model, cost, motion, force_bounds=bounds, particles=32, seed=123)
     weights = model.sample_weights(32, generator=torch.Generator().manual_seed(7))
-    ratios = []
+    ratios, budget = [], []
     for k in range(calls):
         td = step_td(k)
         vel = judge._horizon_inputs(td["tactile", "time"][-1])
-        f = torch.tensor([[cem_f[k]] * 10, [t_f[k]] * 10], dtype=torch.float64)
+        f = torch.tensor([[cem_f[k]] * 10, [t_f[k]] * 10, [big_f[k]] * 10], dtype=torch.float64)
         c = judge.sequence_cost(
             td["energy", "state"], td["energy", "mass_reference"], vel, f, weights
         )
         ratios.append(float(c[0] / c[1]))
+        budget.append(float(c[0] / c[2]))
     ms = 1000.0
     summary = {
         "cem_p50_ms": round(statistics.median(cem_lat) * ms, 2),
@@ -142,6 +159,9 @@ def main(argv: list[str] | None = None) -> dict:
         "torchrl_cem_p50_ms": round(statistics.median(t_lat) * ms, 2),
         "speedup_vs_torchrl": round(statistics.median(t_lat) / statistics.median(cem_lat), 2),
         "cost_ratio_vs_torchrl": round(statistics.median(ratios), 3),
+        "cem_64x4_p50_ms": round(statistics.median(big_lat) * ms, 2),
+        "budget_cost_ratio": round(statistics.median(budget), 4),
+        "cem_settings": settings["cem"],
         "gradient_vs_cem_force_mae": round(
             statistics.mean(abs(a - b) for a, b in zip(cem_f, grad_f, strict=True)), 3
         ),

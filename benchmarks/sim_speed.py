@@ -17,6 +17,10 @@ The ParallelEnv's workers time every env ``_step``: ``lockstep_efficiency`` = me
 mean of the slower worker's step, step by step (a lock-stepped pair waits for the slower one:
 what this host's step-time jitter alone costs), and ``lockstep_ceiling`` = independent_speedup x
 lockstep_efficiency, the most a lock-stepped ParallelEnv with no overhead at all could give here.
+Lock-stepped envs are not what users run in parallel (on two cores torchrl's protocol costs ~2 ms
+of a 5 ms step): they run whole learning runs side by side. ``sweep_speedup`` is that throughput:
+the same learning runs (``torchrl-energy sweep`` over seeds, short trials) with two jobs at once
+over one at a time, wall time of the sweep one / two (target >= 1.7 on two cores).
 
     python benchmarks/sim_speed.py [--quick]
 
@@ -44,6 +48,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--quick", action="store_true", help="shorter trials, fewer repeats")
     parser.add_argument("--repeats", type=int, default=None)
     parser.add_argument("--steps-worker", type=int, default=None, help=argparse.SUPPRESS)
+    parser.add_argument("--no-sweep", action="store_true", help="skip sweep_speedup")
     args = parser.parse_args(argv)
     if args.steps_worker is not None:
         return _independent_worker(args.steps_worker)
@@ -158,8 +163,38 @@ def main(argv: list[str] | None = None) -> dict:
         "independent_alone_steps_per_s": [round(x, 1) for x in alone],
         "independent_together_steps_per_s": [round(x, 1) for x in together],
     }
+    if not args.no_sweep:
+        summary.update(_sweep_speedup(quick=args.quick))
     print(json.dumps(summary))
     return summary
+
+
+def _sweep_speedup(quick: bool) -> dict:
+    """Wall time of one sweep of short learning runs with one job at a time over two at once
+    (the same runs, fresh output directories; repeated and alternated, medians)."""
+    import subprocess
+
+    seeds = "0,1" if quick else "0,1,2,3"
+    runs = ["task=zlift_900g", f"seed={seeds}", "loop.trials=2", "loop.success_trials=0",
+            "task.duration=5.0" if quick else "task.duration=10.0", "log.rerun=false",
+            "log.plots=false", "log.progress=false"]  # fmt: skip
+    walls: dict[int, list[float]] = {1: [], 2: []}
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    for rep in range(1 if quick else 2):
+        for jobs in (1, 2) if rep % 2 == 0 else (2, 1):
+            out = tempfile.mkdtemp(prefix="sweep_speed_")
+            cmd = [sys.executable, "-m", "torchrl_energy.cli", "sweep", *runs, f"out_dir={out}",
+                   f"hydra.launcher.n_jobs={jobs}"]  # fmt: skip
+            t0 = time.perf_counter()
+            subprocess.run(cmd, check=True, capture_output=True, cwd=root)
+            walls[jobs].append(time.perf_counter() - t0)
+            shutil.rmtree(out, ignore_errors=True)
+    one, two = statistics.median(walls[1]), statistics.median(walls[2])
+    return {
+        "sweep_speedup": round(one / two, 3),
+        "sweep_runs": len(seeds.split(",")),
+        "sweep_wall_s_one_two": [round(one, 1), round(two, 1)],
+    }
 
 
 def _timed_env(log: str, **kwargs):

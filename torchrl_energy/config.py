@@ -156,9 +156,9 @@ class PlannerConfig:
     uncertainty: str = "particles"
     horizon: int = 10
     particles: int = 8
-    candidates: int = 64
-    elites: int = 8
-    iterations: int = 4
+    candidates: int = 32
+    elites: int = 6
+    iterations: int = 3
     knots: int = 1
     gradient_steps: int = 3
     learning_rate: float = 1.0

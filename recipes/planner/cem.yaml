@@ -3,9 +3,9 @@ method: cem
 uncertainty: particles
 horizon: 10
 particles: 8
-candidates: 64
-elites: 8
-iterations: 4
+candidates: 32          # knots: 1 searches one force in a rate-limited interval: 64 x 4 (top 8)
+elites: 6               # chose the same expected cost (benchmarks/planner.py budget_cost_ratio)
+iterations: 3           # at 2.7x the rollouts
 knots: 1                # a constant force over the horizon (3: linear through 3 knots)
 risk: 0.0
 max_force_change: 2.0   # N per step: a grasp released abruptly is lost before the model can react
