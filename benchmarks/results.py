@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
+import before_after  # noqa: E402
 import comparison  # noqa: E402
 import study  # noqa: E402
 
@@ -55,6 +56,11 @@ BENCHMARKS = {
     "hardware_loop": ([], ["--quick"]),
     "study": (["--seeds", "20"], ["--quick"]),
     "comparison": ([], ["--quick"]),
+    "before_after": ([], ["--quick"]),
+    "profile_run": (
+        ["--before", before_after.BEFORE],
+        ["--quick", "--before", before_after.BEFORE],
+    ),
 }
 
 
@@ -355,6 +361,10 @@ def render_sim_speed(data: Path) -> str:
         f"pairs; target >= 1.6) | {res['parallel_speedup']} | parallel {par} / single {single} "
         "steps/s |",
         *_independent_row(res),
+        *([f"| `sweep_speedup` (the same learning runs, two sweep jobs at once / one; target "
+           f">= 1.7) | {res['sweep_speedup']} | {res['sweep_runs']} runs: "
+           f"{res['sweep_wall_s_one_two'][0]} s / {res['sweep_wall_s_one_two'][1]} s |"]
+          if "sweep_speedup" in res else []),
         "", f"Controller share of a trial's wall time: {res['controller_share']:.0%}.",
     ])  # fmt: skip
 
@@ -440,7 +450,50 @@ def render_planner(data: Path) -> str:
         f"| torchrl `CEMPlanner` on `EnergyModelEnv`, same model | {res['torchrl_cem_p50_ms']} | |",
         "", f"`speedup_vs_torchrl` = {res['speedup_vs_torchrl']} (target >= 3), "
         f"`cost_ratio_vs_torchrl` = {res['cost_ratio_vs_torchrl']} (target <= 1).",
+        *(["", f"Our CEM runs the recipe's {res['cem_settings']['candidates']} candidates x "
+           f"{res['cem_settings']['iterations']} iterations (top {res['cem_settings']['elites']}); "
+           f"at torchrl's 64 x 4 (top 8) it takes {res['cem_64x4_p50_ms']} ms (p50), and the "
+           "recipe's choice costs "
+           f"{res['budget_cost_ratio']}x that budget's (`budget_cost_ratio`, median)."]
+          if "budget_cost_ratio" in res else []),
     ])  # fmt: skip
+
+
+def render_speed(data: Path) -> str:
+    """Whole runs beside the earlier code (before_after.py) and the profile of each
+    (profile_run.py)."""
+    lines = []
+    got = _bench(data, "before_after")
+    if got:
+        res, src = got
+        lines += [f"{src}:", "",
+                  f"Whole {res['run_trials']}-trial runs ({res['run_task']}), this code and commit "
+                  f"`{res['before_commit']}` at the same time, each on a core of its own (cores "
+                  "swapped between repeats): median wall time per run "
+                  f"{res['run_wall_s']} s against {res['run_wall_s_before']} s, `speedup` = "
+                  f"{res['speedup']} (each repeat: "
+                  f"{' '.join(f'{x:g}' for x in res['speedup_runs'])}).", "",
+                  "| version | seed | grasp duration per trial (s) | mean F* per trial (N) |",
+                  "|---|---|---|---|"]  # fmt: skip
+        for name in ("before", "this"):
+            for seed, fig in res["figures"].get(name, {}).items():
+                d = " ".join(f"{x:g}" for x in fig["durations"])
+                f = " ".join(f"{x:.1f}" for x in fig["forces"])
+                lines.append(f"| {name} | {seed} | {d} | {f} |")
+    got = _bench(data, "profile_run")
+    if got:
+        res, src = got
+        groups = list(res["this"]["share"])
+        cols = [k for k in ("before", "this") if res.get(k)]
+        lines += ["", f"{src}: a whole {res['trials']}-trial run under cProfile, seconds (share "
+                  "of the profiled run) per layer:", "",
+                  "| layer | " + " | ".join(cols) + " |", "|---|" + "---|" * len(cols)]  # fmt: skip
+        for g in groups:
+            cells = [f"{res[c]['seconds'][g]:.1f} s ({res[c]['share'][g]:.0%})" for c in cols]
+            lines.append(f"| {g} | " + " | ".join(cells) + " |")
+        lines.append("| profiled total | " + " | ".join(
+            f"{res[c]['profiled_s']:.1f} s" for c in cols) + " |")  # fmt: skip
+    return "\n".join(lines)
 
 
 def render_learning(data: Path) -> str:
@@ -573,6 +626,7 @@ def render(data: Path, results: Path) -> list[str]:
         "model": lambda: render_model(data),
         "planner": lambda: render_planner(data),
         "learning": lambda: render_learning(data),
+        "speed": lambda: render_speed(data),
         "hardware": lambda: render_hardware(data),
         "study": lambda: render_study(data, results.parent),
         "comparison": lambda: render_comparison(data),
@@ -584,6 +638,7 @@ def render(data: Path, results: Path) -> list[str]:
              "fixed_force_creep": "fixed_force_creep.json"}  # fmt: skip
     needs.update({k: f"bench/{k}.json" for k in ("sim_speed", "mass_estimate", "model",
                                                   "planner", "learning")})  # fmt: skip
+    needs["speed"] = "bench/before_after.json"
     for key, fn in renderers.items():
         if key in needs and not (data / needs[key]).exists():
             continue
