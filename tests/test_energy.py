@@ -285,3 +285,124 @@ def test_non_finite_given_orientation_is_flagged_and_zeroed():
     s = summarize_window(*_lift_window(t), t, cfg, orientation=theta)
     assert s.fault.item() and not s.steady.item()
     assert torch.equal(s.orientation, torch.zeros(3, dtype=torch.float64))
+
+
+def _reference_fit(time, c, order=2, samples=None):
+    """fit_centroid as it was: lstsq_few_columns on the stacked powers [1, s, s^2]."""
+    n = time.shape[-1] if samples is None else min(samples, time.shape[-1])
+    t = time[..., -n:]
+    scale = (t[..., -1:] - t[..., :1]).clamp_min(1e-9)
+    s = (t - t[..., -1:]) / scale
+    coef = lstsq_few_columns(torch.stack([s**i for i in range(order + 1)], -1), c[..., -n:, :])
+    return coef[..., 0, :], coef[..., 1, :] / scale
+
+
+def _reference_frame(position, opposing=0):
+    """frame_orientation as it was: a gather of the other fingertips, the skew entry by entry."""
+    others = [i for i in range(position.shape[-2]) if i != opposing]
+    x = position[..., others, :].mean(-2) - position[..., opposing, :]
+    x = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    if len(others) >= 2:
+        row = position[..., others[0], :] - position[..., others[-1], :]
+    else:
+        up = torch.zeros_like(x)
+        up[..., 2] = 1.0
+        row = torch.linalg.cross(up, x)
+    y = row - (row * x).sum(-1, keepdim=True) * x
+    y = y / y.norm(dim=-1, keepdim=True).clamp_min(1e-9)
+    r = torch.stack([x, y, torch.linalg.cross(x, y)], -1)
+    skew = torch.stack(
+        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
+    )
+    sin2 = skew.norm(dim=-1, keepdim=True)
+    cos = ((r.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True) - 1) / 2).clamp(-1.0, 1.0)
+    angle = torch.atan2(sin2 / 2, cos)
+    factor = torch.where(sin2 > 1e-8, angle / sin2.clamp_min(1e-12), torch.full_like(angle, 0.5))
+    return skew * factor
+
+
+def _reference_summary(force, position, contact, time, cfg, orientation=None):
+    """summarize_window as it was: every window through the masks, the fit and frame above."""
+    from torchrl_energy.energy import applied_work, centroid, sanitize, sanitize_time
+
+    force, position, contact, fault = sanitize(force, position, contact)
+    time, time_fault = sanitize_time(time)
+    fault = fault | time_fault
+    if orientation is None and position.shape[-2] < 2:
+        orientation = torch.zeros_like(position[..., -1, 0, :])
+        fault = fault | torch.ones_like(fault)
+    elif orientation is None:
+        orientation = _reference_frame(position[..., -1, :, :], cfg.opposing)
+    else:
+        finite = torch.isfinite(orientation).all(-1)
+        orientation = torch.where(finite.unsqueeze(-1), orientation, torch.zeros_like(orientation))
+        fault = fault | ~finite
+    c_end, c_dot = _reference_fit(
+        time, centroid(position, contact), cfg.velocity_order, cfg.velocity_samples
+    )
+    same = (contact == contact[..., :1, :]).all(-1).all(-1)
+    steady = same & (contact[..., 0, :].sum(-1) >= cfg.min_contacts) & ~fault
+    return dict(
+        inner_work=applied_work(force, position, contact),
+        first_force=force[..., 0, :, :], first_position=position[..., 0, :, :],
+        first_contact=contact[..., 0, :], last_force=force[..., -1, :, :],
+        last_position=position[..., -1, :, :], last_contact=contact[..., -1, :],
+        retained=torch.cat([cfg.gravity * c_end[..., 2:3], 0.5 * c_dot * c_dot], -1),
+        steady=steady, fault=fault, orientation=orientation,
+    )  # fmt: skip
+
+
+def _assert_bitwise(summary, reference, what):
+    for name, want in reference.items():
+        got = getattr(summary, name)
+        assert got.dtype == want.dtype and got.shape == want.shape, (what, name)
+        if want.dtype == torch.float64:  # the bits, signed zeros included
+            got, want = got.contiguous().view(torch.int64), want.contiguous().view(torch.int64)
+        assert torch.equal(got, want), (what, name)
+
+
+def test_summarize_window_gives_the_bits_of_the_reference_on_random_windows():
+    # the fit without the column of ones, the frame without the gather, and the masks skipped
+    # for a clean window change no bit: batched or not, faulty or not, any fit and finger count
+    g = torch.Generator().manual_seed(0)
+    for k in range(240):
+        batch = [(), (5,), (2, 3)][k % 3]
+        w, f, order = [3, 5, 10, 17][k % 4], [1, 2, 3, 4, 5][k % 5], 1 + k % 2
+        cfg = EnergyConfig(
+            velocity_order=order, velocity_samples=[None, order + 1, w][k % 3],
+            opposing=[0, f - 1, min(1, f - 1)][(k // 5) % 3], min_contacts=1 + k % 2,
+        )  # fmt: skip
+        force = 5 * torch.randn(*batch, w, f, 3, generator=g, dtype=torch.float64)
+        pos = 0.03 * torch.randn(*batch, w, f, 3, generator=g, dtype=torch.float64)
+        contact = torch.rand(*batch, w, f, generator=g) > 0.2
+        time = 0.1 * torch.rand(*batch, w, generator=g, dtype=torch.float64).sort(-1).values + k
+        if k % 7 == 0:
+            time[...] = 1.0  # no time span: a rank-deficient fit
+        if k % 13 == 0:
+            force.view(-1)[k % force.numel()] = float("nan")
+        if k % 17 == 0:
+            time.view(-1)[0] = float("inf")
+        theta = torch.randn(*batch, 3, generator=g, dtype=torch.float64) if k % 4 == 3 else None
+        if theta is not None and k % 8 == 7:
+            theta.view(-1)[0] = float("nan")
+        _assert_bitwise(
+            summarize_window(force, pos, contact, time, cfg, theta),
+            _reference_summary(force, pos, contact, time, cfg, theta),
+            k,
+        )
+
+
+def test_summarize_window_gives_the_bits_of_the_reference_on_simulated_windows():
+    from envs.shadow_hand.env import make_env
+    from torchrl_energy.motion import MotionPolicy, NominalMotion
+
+    env = make_env(mass=0.9, motion="z_lift", duration=1.5, seed=0)
+    traj = env.rollout(15, MotionPolicy(NominalMotion("z_lift"), 0.1, grasp_force=8.0))
+    tactile = traj["next", "tactile"]
+    windows = [tactile[k] for k in ("force", "position", "contact", "time")]
+    windows = [x if x.dtype == torch.bool else x.double() for x in windows]
+    for cfg in (EnergyConfig(), EnergyConfig(velocity_order=1), EnergyConfig(velocity_samples=3)):
+        _assert_bitwise(summarize_window(*windows, cfg), _reference_summary(*windows, cfg), cfg)
+        for t in range(traj.shape[0]):  # one step at a time, as online
+            one = [x[t] for x in windows]
+            _assert_bitwise(summarize_window(*one, cfg), _reference_summary(*one, cfg), (cfg, t))

@@ -33,6 +33,7 @@ Shapes: ``force``/``position`` ``[*B, W, F, 3]``, ``contact`` ``[*B, W, F]``, ``
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import torch
 
@@ -162,11 +163,55 @@ def fit_centroid(
     if n < order + 1:
         raise ValueError(f"a degree-{order} fit needs >= {order + 1} samples, the window has {n}")
     t = time[..., -n:]
-    scale = (t[..., -1:] - t[..., :1]).clamp_min(1e-9)
-    s = (t - t[..., -1:]) / scale  # in [-1, 0], 0 at the last sample
-    v = torch.stack([s**i for i in range(order + 1)], -1)  # [*B, n, order + 1]
-    coef = lstsq_few_columns(v, c[..., -n:, :])  # [*B, order + 1, 3]
-    return coef[..., 0, :], coef[..., 1, :] / scale
+    last = t[..., -1:]
+    scale = (last - t[..., :1]).clamp_min(1e-9)
+    s = (t - last) / scale  # in [-1, 0], 0 at the last sample
+    value, rate = _fit_powers(s, c[..., -n:, :], order)
+    return value, rate / scale
+
+
+def _fit_powers(s: torch.Tensor, y: torch.Tensor, order: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """The first two coefficients of ``lstsq_few_columns([1, s, .., s^order], y)``, bit for bit.
+
+    The same modified Gram-Schmidt operations in the same order, less those on the column of
+    ones, whose outcome is known: its norm is sqrt(n) (a sum of n ones is n) and its q is
+    1/sqrt(n) in every entry, computed by the same torch ops on a tensor of the norm's shape
+    (torch's sqrt is not always math.sqrt: sqrt(2) differs in the last bit). A control step
+    fits C once per window, and these are a third fewer torch ops (each ~11 us on a small
+    tensor, far more than its arithmetic).
+    """
+    n = s.shape[-1]
+    r00 = torch.full_like(s[..., :1], float(n)).sqrt()  # [*B, 1]
+    zero, one = _constant(0.0, s), _constant(1.0, s)  # (a Python number in where is one op more)
+    q0 = 1.0 / r00
+    s2 = s * s  # s**2, as torch computes it
+    cols = [s, s2][:order]
+    q: list[torch.Tensor] = []
+    r0: list[torch.Tensor] = []  # r[0][j]
+    r: dict[tuple[int, int], torch.Tensor] = {}  # r[i][j], 1 <= i <= j
+    keep: list[torch.Tensor] = []
+    for j, u in enumerate(cols):
+        squares = s2 if j == 0 else u * u
+        size = squares.sum(-1, keepdim=True).sqrt()
+        r0.append((u * q0).sum(-1, keepdim=True))
+        u = u - r0[j] * q0
+        for i in range(j):
+            r[i, j] = (q[i] * u).sum(-1, keepdim=True)
+            u = u - r[i, j] * q[i]
+        norm = (u * u).sum(-1, keepdim=True).sqrt()
+        keep.append(norm > 1e-10 * size)  # what is left of the column is not round-off
+        r[j, j] = torch.where(keep[j], norm, one)
+        q.append(torch.where(keep[j], u / r[j, j], zero))
+    coef: list[torch.Tensor] = [None] * order
+    for j in reversed(range(order)):
+        acc = (q[j].unsqueeze(-1) * y).sum(-2)  # [*B, d]
+        for i in range(j + 1, order):
+            acc = acc - r[j, i] * coef[i]
+        coef[j] = torch.where(keep[j], acc / r[j, j], zero)
+    acc = (y * q0.unsqueeze(-1)).sum(-2)
+    for i in range(order):
+        acc = acc - r0[i] * coef[i]
+    return acc / r00, coef[0]
 
 
 def lstsq_few_columns(v: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -202,11 +247,32 @@ def lstsq_few_columns(v: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return torch.stack(coef, -2)
 
 
+_INDEX: dict = {}
+_CONSTANT: dict = {}
+
+
+def _constant(value: float, like: torch.Tensor) -> torch.Tensor:
+    """A 0-dim tensor of ``value`` in ``like``'s dtype and device, made once; never written to."""
+    k = (value, like.dtype, like.device)
+    got = _CONSTANT.get(k)
+    if got is None:
+        got = _CONSTANT[k] = torch.tensor(value, dtype=like.dtype, device=like.device)
+    return got
+
+
+def _index(device: torch.device, entries: tuple[int, ...]) -> torch.Tensor:
+    """A constant index tensor on ``device``, made once (a tensor per call costs an op)."""
+    got = _INDEX.get((device, entries))
+    if got is None:
+        got = _INDEX[device, entries] = torch.tensor(entries, device=device)
+    return got
+
+
 def rotation_matrix_to_vector(r: torch.Tensor) -> torch.Tensor:
     """Rotation vector (axis * angle) of rotation matrices ``[*, 3, 3]`` (angle < pi)."""
-    skew = torch.stack(
-        [r[..., 2, 1] - r[..., 1, 2], r[..., 0, 2] - r[..., 2, 0], r[..., 1, 0] - r[..., 0, 1]], -1
-    )
+    flat = r.flatten(-2)  # [r00 r01 r02 r10 ... r22]: skew = [r21 - r12, r02 - r20, r10 - r01]
+    plus, minus = _index(r.device, (7, 2, 3)), _index(r.device, (5, 6, 1))
+    skew = flat.index_select(-1, plus) - flat.index_select(-1, minus)
     sin2 = skew.norm(dim=-1, keepdim=True)  # 2 sin(angle)
     cos = ((r.diagonal(dim1=-2, dim2=-1).sum(-1, keepdim=True) - 1) / 2).clamp(-1.0, 1.0)
     angle = torch.atan2(sin2 / 2, cos)
@@ -232,7 +298,11 @@ def frame_orientation(position: torch.Tensor, opposing: int = 0) -> torch.Tensor
     """
     f = position.shape[-2]
     others = [i for i in range(f) if i != opposing]
-    x = position[..., others, :].mean(-2) - position[..., opposing, :]
+    if opposing in (0, f - 1):  # a slice, not a gather with a new index tensor: the same entries
+        rest = position[..., 1:, :] if opposing == 0 else position[..., :-1, :]
+    else:
+        rest = position[..., others, :]
+    x = rest.mean(-2) - position[..., opposing, :]
     x = x / x.norm(dim=-1, keepdim=True).clamp_min(1e-9)
     if len(others) >= 2:
         row = position[..., others[0], :] - position[..., others[-1], :]
@@ -293,19 +363,34 @@ def summarize_window(
     """Per-window quantities; ``orientation`` ``[*B, 3]`` overrides Theta (e.g. from an observed
     object). ``fault`` is set, and the step made invalid (not ``steady``), where a force, position,
     time or given orientation is non-finite, or where Theta would come from fewer than two
-    fingertips (``F < 2``: no frame; Theta = 0 there)."""
-    force, position, contact, fault = sanitize(force, position, contact)
-    time, time_fault = sanitize_time(time)
-    fault = fault | time_fault
+    fingertips (``F < 2``: no frame; Theta = 0 there).
+
+    The summary's force and position fields may be views of ``force`` and ``position``.
+    """
+    total = force.sum() + position.sum() + time.sum()
+    if orientation is not None:
+        total = total + orientation.sum()
+    # a finite sum means every sample is finite (a NaN or inf would carry into it): then the
+    # masks of sanitize and sanitize_time keep every entry and are skipped (22 torch ops of a
+    # step's ~220); an overflowing sum takes the masking path, with the same result
+    clean = math.isfinite(total.item())
+    if clean:
+        contact = contact.to(torch.bool, copy=True)
+        fault = torch.zeros(force.shape[:-3], dtype=torch.bool, device=force.device)
+    else:
+        force, position, contact, fault = sanitize(force, position, contact)
+        time, time_fault = sanitize_time(time)
+        fault = fault | time_fault
     if orientation is None:
         if position.shape[-2] < 2:
             # the frame needs the opposing fingertip and another one: without it Theta would be
             # NaN (the mean of no fingertips); flag the window rather than emit a made-up frame
             orientation = torch.zeros_like(position[..., -1, 0, :])
             fault = fault | torch.ones_like(fault)
+            clean = False
         else:
             orientation = frame_orientation(position[..., -1, :, :], cfg.opposing)
-    else:
+    elif not clean:
         finite = torch.isfinite(orientation).all(-1)
         orientation = torch.where(finite.unsqueeze(-1), orientation, torch.zeros_like(orientation))
         fault = fault | ~finite
@@ -313,7 +398,9 @@ def summarize_window(
     c_end, c_dot = fit_centroid(time, c, cfg.velocity_order, cfg.velocity_samples)
     retained = torch.cat([cfg.gravity * c_end[..., 2:3], 0.5 * c_dot * c_dot], -1)
     same = (contact == contact[..., :1, :]).all(-1).all(-1)
-    steady = same & (contact[..., 0, :].sum(-1) >= cfg.min_contacts) & ~fault
+    steady = same & (contact[..., 0, :].sum(-1) >= cfg.min_contacts)
+    if not clean:  # (fault is all False otherwise)
+        steady = steady & ~fault
     return WindowSummary(
         inner_work=applied_work(force, position, contact),
         first_force=force[..., 0, :, :],
@@ -344,11 +431,11 @@ def combine(
     Returns (P^A [*B, 3], P~^R [*B, 4], m~ [*B, 1], valid [*B, 1]); all zero where ``has_prev``
     is False (the first window of an episode) and m~ = 0 where not valid.
     """
-    boundary = applied_work(
-        torch.stack([prev_force, cur.first_force], -3),
-        torch.stack([prev_position, cur.first_position], -3),
-        torch.stack([prev_contact, cur.first_contact], -2),
-    )
+    # applied_work over the pair (previous window's last sample, this one's first), unstacked
+    both = (cur.first_contact & prev_contact).unsqueeze(-1)
+    f_mid = 0.5 * (cur.first_force + prev_force)
+    dp = cur.first_position - prev_position
+    boundary = torch.where(both, f_mid * dp, torch.zeros_like(dp)).sum(-2)
     hp = has_prev.unsqueeze(-1)
     pa = torch.where(hp, cur.inner_work + boundary, torch.zeros_like(boundary))
     pr = torch.where(hp, cur.retained - prev_retained, torch.zeros_like(cur.retained))

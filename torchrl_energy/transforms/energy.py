@@ -67,6 +67,10 @@ ENERGY_CARRY_KEYS = {
 _BOOL_KEYS = ("valid", "fault")
 
 
+def _float64(x: torch.Tensor) -> torch.Tensor:
+    return x.to(torch.float64, copy=True)
+
+
 class EnergyAbstraction(Transform):
     """Tactile window -> energy state, mass estimate and validity (paper eqs. 1-6).
 
@@ -153,9 +157,11 @@ class EnergyAbstraction(Transform):
         return require(td, name, type(self).__name__, shape)
 
     def _summarize(self, td: TensorDictBase) -> WindowSummary:
+        # copies (one op, as .double() of float32 is): the summary, hence the carry, may hold
+        # views of what summarize_window is given, which must not be the tensordict's own
         return summarize_window(
-            self._get(td, self.force_key, "[*B, W, F, 3]").double(),
-            self._get(td, self.position_key, "[*B, W, F, 3]").double(),
+            _float64(self._get(td, self.force_key, "[*B, W, F, 3]")),
+            _float64(self._get(td, self.position_key, "[*B, W, F, 3]")),
             self._get(td, self.contact_key, "[*B, W, F]"),
             self._get(td, self.time_key, "[*B, W]").double(),
             self.cfg,
@@ -407,7 +413,7 @@ class EnergyObserved(EnergyAbstraction):
         force = self._get(td, self.force_key, "[*B, W, F, 3]").double().sum(-2, keepdim=True)
         contact = self._get(td, self.contact_key, "[*B, W, F]").any(-1, keepdim=True)
         trajectory = self._get(td, self.object_trajectory_key, "[*B, W, 3]")
-        position = trajectory.double().unsqueeze(-2)
+        position = _float64(trajectory).unsqueeze(-2)
         quaternion = self._get(td, self.object_orientation_key, "[*B, 4]").double()
         orientation = quaternion_to_rotation_vector(quaternion)
         time = self._get(td, self.time_key, "[*B, W]").double()
