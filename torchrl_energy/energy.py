@@ -177,7 +177,7 @@ def _fit_powers(s: torch.Tensor, y: torch.Tensor, order: int) -> tuple[torch.Ten
     ones, whose outcome is known: its norm is sqrt(n) (a sum of n ones is n) and its q is
     1/sqrt(n) in every entry, computed by the same torch ops on a tensor of the norm's shape
     (torch's sqrt is not always math.sqrt: sqrt(2) differs in the last bit). A control step
-    fits C once per window, and these are a third fewer torch ops (each ~11 us on a small
+    fits C once per window, in 69 torch ops instead of 96 (each ~11 us on a small
     tensor, far more than its arithmetic).
     """
     n = s.shape[-1]
