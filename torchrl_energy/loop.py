@@ -398,8 +398,8 @@ class LearningRun:
             self.checkpoint()
             if self.cfg.log.progress:
                 self.echo(progress_line(row, self.cfg))
-            # the PNG is redrawn at most every log.plot_every_s (a redraw costs ~0.4 s, 7% of a
-            # short run's wall time) and always after the last trial
+            # the PNG is redrawn at most every log.plot_every_s (a redraw costs ~0.7 s of CPU)
+            # and always after the last trial
             if self.cfg.log.plots and (
                 self.done() or time.perf_counter() - last_plot >= self.cfg.log.plot_every_s
             ):
