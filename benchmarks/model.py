@@ -13,8 +13,16 @@ and test. One thread.
   covariance against 1e5 Monte Carlo rollouts of the same predictive distribution.
 * ``exact_gp_rmse_ratio`` (ours / exact GP, test RMSE in standardised units) and
   ``exact_gp_predict_speedup`` (exact GP predict time / ours) for the largest M (``exact_gp_m``;
-  every M in ``exact_gp_by_m``), with gpytorch (``pip install -e '.[bench]'``); null when
-  gpytorch is not installed.
+  every M in ``exact_gp_by_m``); ``default_rmse_ratio`` / ``default_predict_speedup`` the same
+  at the recipes' M (recipes/model/fourier.yaml), the ratio averaged over ``seeds`` frequency
+  draws: one test split of four trials makes a single draw's RMSE vary by +-15% (measured, iid
+  M = 128: 0.64 .. 0.94), more than the differences between M = 128 and 512. The exact GP is
+  gpytorch's (``pip install -e '.[bench]'``) or, without it, a float64 Cholesky GP (ARD RBF per
+  output, hyperparameters by marginal likelihood on a subset, ``exact_gp["impl"]``).
+* ``variants``: at the recipes' M, each spectral construction (iid, orthogonal, Sobol), learned
+  frequencies (SSGP) and cross-validated variance calibration: test RMSE (mean and sd over
+  seeds), ratio to the exact GP, 95% coverage on all test transitions, on the valid ones
+  (``coverage95_valid``: contact in x and x_next) and per test trial (``coverage95_by_trial``).
 
     python benchmarks/model.py [--quick] [--out benchmarks/out]
 
@@ -49,12 +57,15 @@ def _data(out: str, quick: bool):
 
     from envs.shadow_hand.trials import collect_energy_trials
 
-    path = os.path.join(out, f"model_data{'_quick' if quick else ''}.pt")
+    path = os.path.join(out, f"model_data_v2{'_quick' if quick else ''}.pt")
     if os.path.exists(path):
         return torch.load(path, weights_only=False)
     trials = 4 if quick else 14
     data = collect_energy_trials(0.9, "z_lift", trials=trials, force_range=(5.0, 12.0), seed=1)
-    keep = data.select(("energy", "state"), "action", ("next", "energy", "state"))
+    keep = data.select(
+        ("energy", "state"), "action", ("next", "energy", "state"),
+        ("energy", "valid"), ("next", "energy", "valid"),
+    )  # fmt: skip
     torch.save(keep, path)
     return keep
 
@@ -63,7 +74,7 @@ def _split(data, n_train: int):
     return data[:n_train], data[n_train:]
 
 
-def _rmse_nll(model, test):
+def _rmse_nll(model, test, detail: bool = False):
     import math
 
     import torch
@@ -75,8 +86,73 @@ def _rmse_nll(model, test):
     err = (xn.double() - mean) / s
     rmse = float(err.pow(2).mean().sqrt())
     nll = float((0.5 * ((xn - mean) ** 2 / var + torch.log(2 * math.pi * var / s**2))).mean())
-    cover = float((((xn - mean) / var.sqrt()).abs() < 1.96).double().mean())
-    return rmse, nll, cover
+    inside = (((xn - mean) / var.sqrt()).abs() < 1.96).double()
+    if not detail:
+        return rmse, nll, float(inside.mean())
+    valid = (test["energy", "valid"] & test["next", "energy", "valid"]).squeeze(-1)
+    trial = TRIAL_STEPS
+    by_trial = [round(float(inside[k : k + trial].mean()), 3) for k in range(0, len(xn), trial)]
+    return {
+        "rmse": rmse,
+        "coverage95": float(inside.mean()),
+        "coverage95_valid": float(inside[valid].mean()),
+        "coverage95_by_trial": by_trial,
+    }
+
+
+def _exact_gp_torch(train, test, model, iterations: int, subset: int):
+    """Batch of independent exact GPs (ARD RBF per output, constant mean), float64 Cholesky, on
+    the model's standardisation: hyperparameters by Adam on the exact marginal likelihood of a
+    random ``subset`` of the training data (cubic cost), started from the Fourier model's, then
+    the posterior on all of it."""
+    import math
+
+    import torch
+
+    zs, ys = model._standardise(*model._data(train))
+    zts, yts = model._standardise(*model._data(test))
+    d_out, n = ys.shape[-1], len(zs)
+
+    def kern(a, b, ll, ls):
+        a, b = a / torch.exp(ll)[:, None, :], b / torch.exp(ll)[:, None, :]
+        d2 = (a * a).sum(-1)[..., :, None] + (b * b).sum(-1)[..., None, :] - 2 * a @ b.mT
+        return torch.exp(2 * ls)[:, None, None] * torch.exp(-0.5 * d2.clamp_min(0))
+
+    def chol(x, ll, ls, ln):
+        k = kern(x.expand(d_out, *x.shape), x.expand(d_out, *x.shape), ll, ls)
+        return torch.linalg.cholesky(k + torch.exp(2 * ln)[:, None, None] * torch.eye(len(x)))
+
+    ll = model.log_lengthscale.double().expand(d_out, -1).clone().requires_grad_(True)
+    ls = model.log_signal.double().clone().requires_grad_(True)
+    ln = model.log_noise.double().clone().requires_grad_(True)
+    mu = torch.zeros(d_out, dtype=torch.float64, requires_grad=True)
+    idx = torch.randperm(n, generator=torch.Generator().manual_seed(0))[: min(subset, n)]
+    opt = torch.optim.Adam([ll, ls, ln, mu], lr=0.05)
+    t0 = time.perf_counter()
+    for _ in range(iterations):
+        opt.zero_grad()
+        lo = chol(zs[idx], ll, ls, ln)
+        a = torch.linalg.solve_triangular(lo, (ys[idx].T - mu[:, None])[..., None], upper=False)
+        loss = (0.5 * a.pow(2).sum((-1, -2)) + lo.diagonal(dim1=-2, dim2=-1).log().sum(-1)).sum()
+        (loss / len(idx)).backward()
+        opt.step()
+        with torch.no_grad():
+            ln.clamp_(min=math.log(1e-3))
+    with torch.no_grad():
+        lo = chol(zs, ll, ls, ln)
+        alpha = torch.cholesky_solve((ys.T - mu[:, None])[..., None], lo)
+        fit_s = time.perf_counter() - t0
+
+        def predict(q):
+            ks = kern(q.expand(d_out, *q.shape), zs.expand(d_out, *zs.shape), ll, ls)
+            v = torch.linalg.solve_triangular(lo, ks.mT, upper=False)
+            return (ks @ alpha).squeeze(-1).T + mu, torch.exp(2 * ls) - v.pow(2).sum(-2).T
+
+        mean, _ = predict(zts)
+        rmse = float((mean - yts).pow(2).mean().sqrt())
+        predict_s = _timeit(lambda: predict(zts[:1]), 50)
+    return {"rmse": rmse, "fit_s": fit_s, "predict_s": predict_s, "impl": "torch_cholesky",
+            "subset": len(idx), "iterations": iterations}  # fmt: skip
 
 
 def _exact_gp(train, test, model, iterations: int):
@@ -133,7 +209,54 @@ def _exact_gp(train, test, model, iterations: int):
             return p.mean, p.variance
 
         predict_s = _timeit(predict_one, 50)
-    return {"rmse": rmse, "fit_s": fit_s, "predict_s": predict_s}
+    return {"rmse": rmse, "fit_s": fit_s, "predict_s": predict_s, "impl": "gpytorch"}
+
+
+TRIAL_STEPS = 250  # 25 s trials at 10 Hz, none ended early (no grasp was lost)
+VARIANTS = {
+    "iid": {},
+    "orthogonal": {"spectral": "orthogonal"},
+    "sobol": {"spectral": "sobol"},
+    "ssgp": {"learn_frequencies": True},
+    "ssgp_orthogonal": {"learn_frequencies": True, "spectral": "orthogonal"},
+    "ssgp_calibrated": {"learn_frequencies": True, "calibration_folds": 5},
+    "iid_calibrated": {"calibration_folds": 5},
+}
+
+
+def _recipe_m() -> int:
+    import yaml
+
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with open(os.path.join(root, "recipes", "model", "fourier.yaml")) as fh:
+        return int(yaml.safe_load(fh)["num_features"])
+
+
+def _variants(train, test, m: int, seeds, iters: int) -> dict:
+    from torchrl_energy.models import FourierGaussianModel
+
+    out = {}
+    for name, kw in VARIANTS.items():
+        rows = []
+        for seed in seeds:
+            model = FourierGaussianModel(num_features=m, seed=seed, **kw)
+            t0 = time.perf_counter()
+            model.fit(train, iterations=iters)
+            fit_s = time.perf_counter() - t0
+            rows.append({**_rmse_nll(model, test, detail=True), "fit_s": fit_s})
+        rmse = [r["rmse"] for r in rows]
+        mean = statistics.fmean(rmse)
+        out[name] = {
+            "rmse": round(mean, 4),
+            "rmse_sd": round(statistics.stdev(rmse), 4) if len(rmse) > 1 else 0.0,
+            "rmse_by_seed": [round(v, 3) for v in rmse],
+            **{k: round(statistics.fmean(r[k] for r in rows), 3)
+               for k in ("coverage95", "coverage95_valid", "fit_s")},
+            "coverage95_by_trial": [round(statistics.fmean(c), 3) for c in
+                                    zip(*(r["coverage95_by_trial"] for r in rows), strict=True)],
+        }  # fmt: skip
+        print(f"M={m} {name}: {out[name]}")
+    return out
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -152,8 +275,11 @@ def main(argv: list[str] | None = None) -> dict:
     data = _data(args.out, args.quick)
     n_train = min(2500, int(0.8 * len(data)))
     train, test = _split(data, n_train)
+    default_m = _recipe_m()
     sizes = (64, 128, 256) if args.quick else (64, 128, 256, 512)
+    sizes = tuple(sorted({*sizes, default_m}))
     iters = 30 if args.quick else 100
+    seeds = (0, 1) if args.quick else (0, 1, 2, 3, 4)
 
     x1, u1 = test["energy", "state"][:1], test["action"][:1]  # one query
     update_us, predict_us, accuracy = {}, {}, {}
@@ -205,26 +331,26 @@ def main(argv: list[str] | None = None) -> dict:
         )
     print(f"moment matching vs Monte Carlo, 10 steps: largest relative error {mm_err:.4f}")
 
-    gp = None
+    variants = _variants(train, test, default_m, seeds, iters)
+
     try:
         import gpytorch  # noqa: F401
 
         gp = _exact_gp(train, test, base, 20 if args.quick else 50)
-        print(f"exact GP (gpytorch): {gp}")
-    except ImportError:
-        print("gpytorch not installed (pip install -e '.[bench]'): exact GP comparison skipped")
+    except ImportError:  # the same reference without gpytorch
+        budget = (15, 300) if args.quick else (60, 1000)  # Adam steps, subset size
+        gp = _exact_gp_torch(train, test, models[sizes[-1]], *budget)
+    print(f"exact GP: {gp}")
+    for v in variants.values():
+        v["rmse_ratio"] = round(v["rmse"] / gp["rmse"], 3)
     ours = accuracy[256] if 256 in accuracy else accuracy[sizes[-1]]
-    by_m = (
-        {
-            m: {
-                "rmse_ratio": round(accuracy[m]["rmse"] / gp["rmse"], 3),
-                "predict_speedup": round(gp["predict_s"] / (predict_us[m] * 1e-6), 1),
-            }
-            for m in sizes
+    by_m = {
+        m: {
+            "rmse_ratio": round(accuracy[m]["rmse"] / gp["rmse"], 3),
+            "predict_speedup": round(gp["predict_s"] / (predict_us[m] * 1e-6), 1),
         }
-        if gp
-        else None
-    )
+        for m in sizes
+    }
     top = sizes[-1]  # the headline comparison: the largest model
     summary = {
         "update_us": update_us,
@@ -234,9 +360,16 @@ def main(argv: list[str] | None = None) -> dict:
         "accuracy": accuracy,
         "coverage95": ours["coverage95"],
         "mm_vs_mc_rel_err": round(mm_err, 4),
-        "exact_gp_rmse_ratio": by_m[top]["rmse_ratio"] if gp else None,
-        "exact_gp_predict_speedup": by_m[top]["predict_speedup"] if gp else None,
+        "exact_gp_rmse_ratio": by_m[top]["rmse_ratio"],
+        "exact_gp_predict_speedup": by_m[top]["predict_speedup"],
         "exact_gp_m": top,
+        "default_m": default_m,
+        "default_rmse_ratio": variants["iid"]["rmse_ratio"],
+        "default_rmse_ratio_seed0": by_m[default_m]["rmse_ratio"],
+        "default_predict_speedup": by_m[default_m]["predict_speedup"],
+        "default_coverage95": variants["iid"]["coverage95"],
+        "seeds": list(seeds),
+        "variants": variants,
         "exact_gp_by_m": by_m,
         "exact_gp": gp,
         "n_train": n_train,

@@ -259,3 +259,103 @@ def test_cholesky_of_a_numerically_singular_gram_gets_the_least_jitter_that_work
     assert torch.equal(_safe_cholesky(pd), torch.linalg.cholesky(pd))
     with pytest.raises(torch.linalg.LinAlgError, match="not positive definite"):
         _safe_cholesky(torch.full((3, 3), float("nan"), dtype=torch.float64))
+
+
+def test_marginal_likelihood_gradient_equals_autograd_through_cholesky():
+    # the eigendecomposition's analytic gradient is the derivative of the same function that D
+    # Cholesky factors compute (value and gradient to round-off, frequencies included)
+    from torchrl_energy.models.fourier import _log_ml, _log_ml_from_stats, _safe_cholesky
+
+    mdl = model(m=32)
+    data = pendulum(200, 10)
+    mdl.fit(data, iterations=10)
+    zs, ys = mdl._standardise(*mdl._data(data))
+    g = torch.Generator().manual_seed(0)
+    noise = torch.tensor([-2.0, -4.0], dtype=torch.float64)  # lambda_a differ by 40x
+    base = [mdl.omega, mdl.log_lengthscale, mdl.log_signal, noise]
+    grads = []
+    for reference in (False, True):
+        params = [(p + 0.1 * torch.randn(p.shape, generator=g.manual_seed(k), dtype=p.dtype))
+                  .requires_grad_(True) for k, p in enumerate(base)]  # fmt: skip
+        omega, ll, ls, ln = params
+        if reference:
+            proj = zs @ (omega / torch.exp(ll)).T
+            phi = (2.0 / 32) ** 0.5 * torch.cat([torch.cos(proj), torch.sin(proj)], -1)
+            lam = torch.exp(2 * (ln - ls))
+            chol = _safe_cholesky(phi.T @ phi + lam[:, None, None] * torch.eye(32).double())
+            value = _log_ml_from_stats(chol, phi.T @ ys, (ys * ys).sum(0), len(zs), lam, ln)
+        else:
+            value = _log_ml(zs, ys, omega, ll, ls, ln)
+        (value * torch.tensor([1.0, 0.5], dtype=torch.float64)).sum().backward()
+        grads.append((value.detach(), [p.grad for p in params]))
+    (v, gv), (r, gr) = grads
+    torch.testing.assert_close(v, r, rtol=1e-10, atol=0)
+    for a, b in zip(gv, gr, strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-7, atol=1e-7 * b.abs().max().item())
+
+
+def test_orthogonal_and_sobol_frequencies_approximate_the_kernel_better_than_iid():
+    # same M, same squared-exponential kernel: the relative Frobenius error of the feature Gram
+    # matrix, averaged over 10 draws (measured over 20 draws at d = 17, M = 128: iid 0.195 +- 0.017,
+    # orthogonal 0.119 +- 0.010, Sobol 0.142 +- 0.005)
+    from torchrl_energy.models.fourier import spectral_points
+
+    d, k = 17, 64
+    x = 0.25 * torch.randn(200, d, generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    kernel = torch.exp(-0.5 * torch.cdist(x, x) ** 2)
+
+    def error(kind):
+        errs = []
+        for seed in range(10):
+            proj = x @ spectral_points(k, d, seed, kind).T
+            phi = torch.cat([proj.cos(), proj.sin()], -1) / k**0.5
+            errs.append(((phi @ phi.T - kernel).norm() / kernel.norm()).item())
+        return sum(errs) / len(errs)
+
+    iid = error("iid")
+    assert error("orthogonal") < 0.75 * iid
+    assert error("sobol") < 0.85 * iid
+    # every kind draws N(0, I) marginals: an unbiased kernel estimate, the same kernel
+    for kind in ("orthogonal", "sobol"):
+        w = spectral_points(4096, d, 0, kind)
+        assert (w.mean(0).abs() < 4 / 4096**0.5).all(), kind
+        assert ((w.var(0) - 1).abs() < 4 * (2 / 4096) ** 0.5).all(), kind
+
+
+def test_learned_frequencies_raise_the_marginal_likelihood_and_keep_the_feature_map():
+    # SSGP: with the frequencies free (same M, same Adam steps), the optimum is at least as likely
+    # as with them fixed; the planner's feature map from omega / lengthscale is still the model's
+    data = pendulum(400, 11)
+    fixed, learned = model(m=16), FourierGaussianModel(2, 1, 16, learn_frequencies=True, **KEYS)
+    before = learned.omega.clone()
+    ll = [mdl.fit(data, iterations=80)["nll_per_point"] for mdl in (fixed, learned)]
+    assert ll[1] < ll[0] - 0.05, ll  # measured: -1.55 -> -2.38 nats per point
+    assert not torch.equal(learned.omega, before) and not learned.omega.requires_grad
+    zs = learned._inputs(data["x"][:5], data["u"][:5])
+    proj = zs @ (learned.omega / torch.exp(learned.log_lengthscale)).T
+    phi = (2 / 16) ** 0.5 * torch.cat([proj.cos(), proj.sin()], -1)
+    torch.testing.assert_close(learned.features(zs), phi)
+
+
+def test_calibration_keeps_the_mean_and_is_near_one_for_a_well_specified_model():
+    # the pendulum's noise is Gaussian and its inputs i.i.d.: held-out residuals are as large as
+    # the in-sample ones, so the cross-validated factor is ~1 (the 95% quantile of 1500 |z| has
+    # sd ~3.5%; measured 1.00 and 0.95); the posterior mean is unchanged, the variance scales by the factor squared
+    data = pendulum(1500, 12)
+    plain, cal = model(m=64), FourierGaussianModel(2, 1, 64, calibration_folds=5, **KEYS)
+    for mdl in (plain, cal):
+        mdl.fit(data, iterations=60)
+    factor = torch.exp(cal.log_calibration)
+    assert ((factor - 1).abs() < 0.12).all(), factor
+    test = pendulum(50, 13)
+    (m0, e0, a0), (m1, e1, a1) = (
+        plain.predict(test["x"], test["u"]),
+        cal.predict(test["x"], test["u"]),
+    )
+    torch.testing.assert_close(m1, m0, rtol=0, atol=1e-10)
+    torch.testing.assert_close(e1 + a1, (e0 + a0) * factor**2, rtol=1e-8, atol=0)
+    # a checkpoint from before the calibration buffer loads as uncalibrated
+    old = {k: v for k, v in plain.state_dict().items() if k != "log_calibration"}
+    fresh = model(m=64)
+    fresh.load_state_dict(old)
+    assert torch.equal(fresh.log_calibration, torch.zeros(2, dtype=torch.float64))

@@ -14,7 +14,8 @@ w_a ~ N(A_a^-1 Phi^T y_a, sigma_a^2 A_a^-1); this equals an exact GP with kernel
 s_a^2 phi(z)^T phi(z') (tested to 1e-6).
 
 Learning. ``fit(td)`` rebuilds everything from data (scalers, optionally hyperparameters by
-maximising the exact log marginal likelihood with Adam, then the Cholesky factors L_a of A_a);
+maximising the exact log marginal likelihood with Adam, one eigendecomposition of Phi^T Phi per
+step with an analytic gradient, then the Cholesky factors L_a of A_a);
 ``update(td)`` folds in new samples with exact rank-one Cholesky updates, O(D M^2) per sample
 whatever the data size (equal to a batch fit with the same scalers and hyperparameters, 1e-8 in
 float64). Schedule used by the learning loop: ``fit`` with hyperparameter optimisation after each
@@ -38,7 +39,40 @@ from tensordict.nn import TensorDictModuleBase
 from tensordict.utils import NestedKey
 from torch.linalg import solve_triangular
 
-__all__ = ["FourierGaussianModel"]
+__all__ = ["FourierGaussianModel", "spectral_points"]
+
+SPECTRAL = ("iid", "orthogonal", "sobol")
+_Z95 = 1.959963984540054  # standard-normal 97.5% quantile: the 95% interval's half-width
+
+
+def spectral_points(k: int, d: int, seed: int = 0, kind: str = "iid") -> torch.Tensor:
+    """k frequencies in R^d whose cos/sin features approximate the unit squared-exponential
+    kernel, float64 ``[k, d]``; every kind has N(0, I) marginals (an unbiased kernel estimate).
+
+    * ``iid``: independent N(0, I) rows (Rahimi and Recht 2007); the kernel error is O(1/sqrt(k)).
+    * ``orthogonal``: blocks of d exactly orthogonal directions (QR of a Gaussian matrix, signs
+      fixed so the directions are Haar-distributed) scaled by chi_d-distributed norms (Yu et al.
+      2016): no two frequencies of a block are nearly parallel, so the error is smaller at the
+      same k.
+    * ``sobol``: a scrambled Sobol sequence mapped through the Gaussian inverse CDF (quasi-Monte
+      Carlo): the points fill the spectrum more evenly than random ones.
+    """
+    g = torch.Generator().manual_seed(seed)
+    if kind == "iid":
+        return torch.randn(k, d, generator=g, dtype=torch.float64)
+    if kind == "orthogonal":
+        blocks = []
+        for _ in range(-(-k // d)):
+            q, r = torch.linalg.qr(torch.randn(d, d, generator=g, dtype=torch.float64))
+            q = q * torch.sign(torch.diagonal(r))  # columns: Haar-distributed orthonormal
+            norms = torch.randn(d, d, generator=g, dtype=torch.float64).norm(dim=-1)  # chi_d
+            blocks.append(norms[:, None] * q.T)
+        return torch.cat(blocks)[:k]
+    if kind == "sobol":
+        engine = torch.quasirandom.SobolEngine(d, scramble=True, seed=seed)
+        u = engine.draw(k, dtype=torch.float64).clamp(1e-12, 1 - 1e-12)
+        return math.sqrt(2.0) * torch.erfinv(2 * u - 1)
+    raise ValueError(f"spectral must be one of {SPECTRAL}, got {kind!r}")
 
 
 class FourierGaussianModel(TensorDictModuleBase):
@@ -52,6 +86,15 @@ class FourierGaussianModel(TensorDictModuleBase):
         state_key, action_key: inputs; ``next_state_key``: training target and output mean;
         ``var_key`` / ``epistemic_key`` / ``aleatoric_key``: output variances (diagonal).
         lengthscale, signal_std, noise_std: initial hyperparameters (standardised units).
+        spectral: how the frequencies are drawn (``spectral_points``: iid, orthogonal, sobol);
+            all approximate the same kernel.
+        learn_frequencies: also fit the frequencies by the marginal likelihood (sparse-spectrum
+            GP, Lazaro-Gredilla et al. 2010), with their N(0, I) prior times ``frequency_prior``
+            as a penalty (MAP) against overfitting; ``omega`` stays [M/2, d] with the same
+            meaning, each refit starts from the last one's frequencies.
+        calibration_folds: > 1 scales each output's predictive spread after a hyperparameter fit
+            so that blocked cross-validation residuals have 95% coverage (``_calibration``); the
+            factor is folded into ``log_noise`` and ``log_signal`` (``log_calibration``).
 
     Examples:
         >>> import torch
@@ -93,6 +136,10 @@ class FourierGaussianModel(TensorDictModuleBase):
         lengthscale: float = 1.0,
         signal_std: float = 1.0,
         noise_std: float = 0.1,
+        spectral: str = "iid",
+        learn_frequencies: bool = False,
+        frequency_prior: float = 1.0,
+        calibration_folds: int = 0,
     ):
         super().__init__()
         if num_features < 2 or num_features % 2:
@@ -105,13 +152,19 @@ class FourierGaussianModel(TensorDictModuleBase):
         self.var_key, self.epistemic_key, self.aleatoric_key = var_key, epistemic_key, aleatoric_key
         self.in_keys = [state_key, action_key]
         self.out_keys = [next_state_key, var_key, epistemic_key, aleatoric_key]
-        g = torch.Generator().manual_seed(seed)
         k, d, out = num_features // 2, self.in_dim, state_dim
         kw = {"dtype": dtype}
-        self.register_buffer("omega", torch.randn(k, d, generator=g, dtype=torch.float64).to(dtype))
+        if spectral not in SPECTRAL:
+            raise ValueError(f"model.spectral must be one of {SPECTRAL}, got {spectral!r}")
+        self.spectral = spectral
+        self.learn_frequencies, self.frequency_prior = learn_frequencies, frequency_prior
+        self.calibration_folds = calibration_folds
+        self.register_buffer("omega", spectral_points(k, d, seed, spectral).to(dtype))
         self.register_buffer("log_lengthscale", torch.full((d,), math.log(lengthscale), **kw))
         self.register_buffer("log_signal", torch.full((out,), math.log(signal_std), **kw))
         self.register_buffer("log_noise", torch.full((out,), math.log(noise_std), **kw))
+        # log c_a included in log_noise and log_signal (see ``_calibration``); 0 = uncalibrated
+        self.register_buffer("log_calibration", torch.zeros(out, **kw))
         self.register_buffer("in_mean", torch.zeros(d, **kw))
         self.register_buffer("in_std", torch.ones(d, **kw))
         self.register_buffer("out_mean", torch.zeros(out, **kw))
@@ -191,7 +244,8 @@ class FourierGaussianModel(TensorDictModuleBase):
         zs, ys = self._standardise(z, y)
         self._track_range(td)
         stats = {}
-        if optimize and len(zs) > 1:
+        optimize = optimize and len(zs) > 1
+        if optimize:
             stats.update(self._optimize(zs, ys, iterations, lr, max_points))
         phi = self.features(zs)
         gram = phi.T @ phi
@@ -203,24 +257,65 @@ class FourierGaussianModel(TensorDictModuleBase):
         self._cache = None
         stats["nll_per_point"] = float(-self.log_marginal_likelihood().sum() / len(zs))
         stats["points"] = len(zs)
+        if optimize and self.calibration_folds >= 2 and len(zs) >= 2 * self.calibration_folds:
+            cal = self._calibration(phi, ys, gram)
+            # scaling noise and signal variance together keeps lambda, the factors and the
+            # posterior mean: only the predictive (and weight-sample) spread changes
+            self.log_calibration.copy_(cal)
+            self.log_noise.add_(cal)
+            self.log_signal.add_(cal)
+            self._cache = None
+            stats["calibration"] = float(torch.exp(cal).mean())
         return stats
+
+    def _calibration(self, phi, ys, gram) -> torch.Tensor:
+        """log c_a, [D]: the factor on output a's predictive standard deviation that makes 95% of
+        blocked cross-validation residuals fall inside the 95% interval.
+
+        The marginal likelihood sets the noise from in-sample residuals; held-out trials have
+        larger ones (measured on the simulated energy data: in-sample coverage 0.95, held-out
+        trials 0.86, with epistemic variance under 10% of the total). Contiguous blocks of the
+        (time-ordered) data are held out whole, so the correlated neighbours of a held-out
+        transition are not in its fit and the residuals show the held-out-trial error; a
+        quantile, not the mean square, so that the few 10-sigma transients at force steps do
+        not inflate every interval."""
+        n, k, d = len(phi), self.calibration_folds, self.state_dim
+        edges = torch.linspace(0, n, k + 1).round().long().tolist()
+        eye = torch.eye(self.num_features, dtype=self.dtype)
+        b, noise, z = phi.T @ ys, torch.exp(2 * self.log_noise), []
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            pf, yf = phi[lo:hi], ys[lo:hi]
+            chol = _safe_cholesky(gram - pf.T @ pf + self.lam[:, None, None] * eye)
+            w = torch.cholesky_solve((b - pf.T @ yf).T.unsqueeze(-1), chol).squeeze(-1)
+            v = solve_triangular(chol, pf.T.expand(d, *pf.T.shape), upper=False)  # [D, M, n_f]
+            var = noise * (1.0 + (v * v).sum(-2).T)
+            z.append(((yf - pf @ w.T) / var.sqrt()).abs())
+        q = torch.quantile(torch.cat(z), 0.95, dim=0)
+        return torch.log(q / _Z95)
 
     def _optimize(self, zs, ys, iterations, lr, max_points) -> dict[str, float]:
         if len(zs) > max_points:
             g = torch.Generator().manual_seed(int(self.count) + len(zs))
             idx = torch.randperm(len(zs), generator=g)[:max_points]
             zs, ys = zs[idx], ys[idx]
+        # float64 whatever the model's dtype: the eigenvalues of Phi^T Phi must resolve lambda
+        zs, ys, omega = zs.double(), ys.double(), self.omega.detach().double().clone()
+        cal = self.log_calibration.double()  # start from the uncalibrated optimum
         params = [
-            self.log_lengthscale.detach().clone().requires_grad_(True),
-            self.log_signal.detach().clone().requires_grad_(True),
-            self.log_noise.detach().clone().requires_grad_(True),
+            self.log_lengthscale.detach().double().requires_grad_(True),
+            (self.log_signal.detach().double() - cal).requires_grad_(True),
+            (self.log_noise.detach().double() - cal).requires_grad_(True),
         ]
-        opt = torch.optim.Adam(params, lr=lr)
+        if self.learn_frequencies:
+            omega.requires_grad_(True)
+        opt = torch.optim.Adam(params + [omega] * self.learn_frequencies, lr=lr)
         n = len(zs)
         with torch.enable_grad():
             for _ in range(iterations):
                 opt.zero_grad()
-                loss = -_log_ml(self, zs, ys, *params).sum() / n
+                loss = -_log_ml(zs, ys, omega, *params).sum() / n
+                if self.learn_frequencies:
+                    loss = loss + self.frequency_prior * 0.5 * omega.pow(2).sum() / n
                 loss.backward()
                 opt.step()
                 with torch.no_grad():
@@ -229,6 +324,8 @@ class FourierGaussianModel(TensorDictModuleBase):
             self.log_lengthscale.copy_(params[0])
             self.log_signal.copy_(params[1])
             self.log_noise.copy_(params[2])
+            self.omega.copy_(omega)
+            self.log_calibration.zero_()
         return {"hyper_nll_per_point": float(loss.detach())}
 
     def update(self, td: TensorDictBase) -> None:
@@ -402,6 +499,8 @@ class FourierGaussianModel(TensorDictModuleBase):
 
     # --- state ---
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
+        if "log_calibration" not in state_dict:  # saved before calibration existed
+            state_dict = {**state_dict, "log_calibration": torch.zeros_like(self.log_calibration)}
         out = super().load_state_dict(state_dict, strict=strict, assign=assign)
         self._cache = None
         return out
@@ -466,10 +565,47 @@ def _log_ml_from_stats(chol, b, yy, n, lam, log_noise) -> torch.Tensor:
     return -0.5 * (quad + logdet_k + n * math.log(2 * math.pi))
 
 
-def _log_ml(model: FourierGaussianModel, zs, ys, log_ls, log_signal, log_noise) -> torch.Tensor:
+class _GramLogML(torch.autograd.Function):
+    """log p(y_a) of Bayesian linear regression from G = Phi^T Phi, B = Phi^T Y, y_a^T y_a, lambda_a
+    and log sigma_a: [D], with the analytic gradient.
+
+    A_a = G + lambda_a I differ only by a multiple of I, so one eigendecomposition G = Q E Q^T
+    gives every output's log-determinant, solve and inverse; the gradient with respect to G,
+
+        d log p(y_a) / dG = -(alpha_a alpha_a^T / sigma_a^2 + A_a^-1) / 2,   alpha_a = A_a^-1 b_a,
+
+    summed over the outputs is one M x M product. Same value and gradient as differentiating
+    through D Cholesky factors (tested), which costs D factorisations and their backward passes
+    per step: measured 3x (M = 128) to 6x (M = 512) faster per marginal-likelihood step."""
+
+    @staticmethod
+    def forward(ctx, gram, b, yy, lam, log_noise, n: int):
+        evals, q = torch.linalg.eigh(gram)
+        evals = evals.clamp_min(0.0)  # G is PSD: round-off only
+        inv = 1.0 / (evals[None, :] + lam[:, None])  # [D, M]: eigenvalues of A_a^-1
+        qb = q.T @ b  # [M, D]
+        fit = (qb.T * qb.T * inv).sum(-1)  # b_a^T A_a^-1 b_a
+        s2 = torch.exp(2 * log_noise)
+        logdet_k = n * 2 * log_noise - torch.log(inv).sum(-1) - gram.shape[-1] * torch.log(lam)
+        ctx.save_for_backward(q, inv, qb, fit, yy, lam, s2)
+        ctx.n = n
+        return -0.5 * ((yy - fit) / s2 + logdet_k + n * math.log(2 * math.pi))
+
+    @staticmethod
+    def backward(ctx, g):
+        q, inv, qb, fit, yy, lam, s2 = ctx.saved_tensors
+        alpha = q @ (qb * inv.T)  # [M, D]
+        w = g / s2
+        grad_gram = -0.5 * ((alpha * w) @ alpha.T + (q * (inv.T @ g)) @ q.T)
+        grad_b = alpha * w
+        grad_lam = -0.5 * g * ((alpha * alpha).sum(0) / s2 + inv.sum(-1) - q.shape[0] / lam)
+        grad_log_noise = g * ((yy - fit) / s2 - ctx.n)
+        return grad_gram, grad_b, None, grad_lam, grad_log_noise, None
+
+
+def _log_ml(zs, ys, omega, log_ls, log_signal, log_noise) -> torch.Tensor:
     """Differentiable log marginal likelihood for hyperparameter optimisation: [D]."""
-    phi = model.features(zs, log_ls)
+    proj = zs @ (omega / torch.exp(log_ls)).T
+    phi = math.sqrt(2.0 / (2 * omega.shape[0])) * torch.cat([torch.cos(proj), torch.sin(proj)], -1)
     lam = torch.exp(2 * (log_noise - log_signal))
-    eye = torch.eye(model.num_features, dtype=phi.dtype)
-    chol = _safe_cholesky(phi.T @ phi + lam[:, None, None] * eye)
-    return _log_ml_from_stats(chol, phi.T @ ys, (ys * ys).sum(0), len(zs), lam, log_noise)
+    return _GramLogML.apply(phi.T @ phi, phi.T @ ys, (ys * ys).sum(0), lam, log_noise, len(zs))
