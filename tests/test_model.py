@@ -296,8 +296,8 @@ def test_marginal_likelihood_gradient_equals_autograd_through_cholesky():
 
 def test_orthogonal_and_sobol_frequencies_approximate_the_kernel_better_than_iid():
     # same M, same squared-exponential kernel: the relative Frobenius error of the feature Gram
-    # matrix, averaged over 10 draws (measured over 20 draws at d = 17, M = 128: iid 0.195 +- 0.017,
-    # orthogonal 0.119 +- 0.010, Sobol 0.142 +- 0.005)
+    # matrix, averaged over 10 draws (measured over 20 draws at d = 17, M = 128: iid
+    # 0.195 +- 0.017, orthogonal 0.119 +- 0.010, Sobol 0.142 +- 0.005)
     from torchrl_energy.models.fourier import spectral_points
 
     d, k = 17, 64
@@ -340,7 +340,8 @@ def test_learned_frequencies_raise_the_marginal_likelihood_and_keep_the_feature_
 def test_calibration_keeps_the_mean_and_is_near_one_for_a_well_specified_model():
     # the pendulum's noise is Gaussian and its inputs i.i.d.: held-out residuals are as large as
     # the in-sample ones, so the cross-validated factor is ~1 (the 95% quantile of 1500 |z| has
-    # sd ~3.5%; measured 1.00 and 0.95); the posterior mean is unchanged, the variance scales by the factor squared
+    # sd ~3.5%; measured 1.00 and 0.95); the posterior mean is unchanged, the variance scales by
+    # the factor squared
     data = pendulum(1500, 12)
     plain, cal = model(m=64), FourierGaussianModel(2, 1, 64, calibration_folds=5, **KEYS)
     for mdl in (plain, cal):
