@@ -22,6 +22,14 @@ import dataclasses
 import mujoco
 import numpy as np
 import torch
+from numpy.linalg import _umath_linalg
+
+try:  # the C functions np.einsum (optimize=False) and np.clip end in: same kernels, same bits,
+    # without the ~3 us Python wrapper per call that the sensor-rate loop pays a dozen times
+    from numpy._core.multiarray import c_einsum as _einsum
+    from numpy._core.umath import clip as _clip
+except ImportError:  # pragma: no cover - another numpy layout
+    _einsum, _clip = np.einsum, np.clip
 
 from envs.shadow_hand.physics import DISTAL_COUPLING, GraspPhysics
 from torchrl_energy.grasp import internal_forces
@@ -89,6 +97,7 @@ class BaseDriver:
         self._kp = self._armature * w * w
         self._kd = self._armature * 2 * w
         self._pivot0 = np.asarray(pivot, dtype=float)  # pivot at reset, world frame
+        self._plan_key: tuple = (None, None, None)  # (acc, q0, v0) the cached terms are of
         self.reset(physics)
 
     def reset(self, physics: GraspPhysics) -> None:
@@ -110,12 +119,30 @@ class BaseDriver:
         return self.q0 + self.v0 * tau + 0.5 * self.acc * tau * tau, self.v0 + self.acc * tau
 
     def apply(self, physics: GraspPhysics, t_mid: float) -> None:
-        """Set the base forces for the next sensor interval (evaluated at its midpoint)."""
-        q_des, v_des = self.planned(t_mid)
-        d = physics.data.ptr
-        err_q = q_des - d.qpos[self._qadr]
-        err_v = v_des - d.qvel[self._dadr]
-        d.ctrl[self._act] = self._armature * self.acc + self._kp * err_q + self._kd * err_v
+        """Set the base forces for the next sensor interval (evaluated at its midpoint).
+
+        :meth:`planned` and the PD law written out in Python floats over the 6 joints, with the
+        terms that only change with ``acc`` (``0.5 acc``, ``armature acc``) computed once per
+        period: elementwise float64 arithmetic is IEEE-exact in Python as in numpy, so these are
+        the same operations in the same order, hence the same bits, without a dozen numpy calls
+        on 6-vectors per sample."""
+        acc, key = self.acc, (self.acc, self.q0, self.v0)
+        if any(x is not y for x, y in zip(key, self._plan_key, strict=True)):  # a new period
+            # (command and reset replace these arrays, never mutate them)
+            self._plan_key, self._plan = key, (
+                self.q0.tolist(), self.v0.tolist(), acc.tolist(), (0.5 * acc).tolist(),
+                (self._armature * acc).tolist(), self._kp.tolist(), self._kd.tolist(),
+            )  # fmt: skip
+        q0, v0, a, half_a, feedforward, kp, kd = self._plan
+        tau = t_mid - self.t0
+        v = physics.views
+        qpos, qvel = v.qpos[self._qadr].tolist(), v.qvel[self._dadr].tolist()
+        v.ctrl[self._act] = [
+            f + p * ((q + w * tau + h * tau * tau) - x) + g * ((w + c * tau) - y)
+            for q, w, c, h, f, p, g, x, y in zip(
+                q0, v0, a, half_a, feedforward, kp, kd, qpos, qvel, strict=True
+            )
+        ]
 
     def _joint_velocity(
         self, q: np.ndarray, v: np.ndarray, u: np.ndarray, period: float
@@ -127,18 +154,28 @@ class BaseDriver:
         ca, sa, cb, sb = np.cos(a), np.sin(a), np.cos(b), np.sin(b)
         # w = da e_x + db Rx(a) e_y + dc Rx(a) Ry(b) e_z  (hinges x, then y, then z)
         e = np.array([[1.0, 0.0, sb], [0.0, ca, -sa * cb], [0.0, sa, ca * cb]])
-        rates = np.linalg.solve(e, w)
+        rates = _umath_linalg.solve1(e, w, signature="dd->d")  # np.linalg.solve (see _solve)
         # The centroid is the world origin at reset; the hinges pivot about the wrist. Constant
         # acceleration over the period: the angles advance by the mean of the two rates.
         angles = q[3:] + 0.5 * (v[3:] + rates) * period
         rot = _rot_xyz(*angles)
         lever = rot @ (-self._pivot0)  # centroid - pivot
-        v_slide = v_c - np.cross(w, lever)
-        return np.concatenate([v_slide, rates])
+        v_slide = [x - y for x, y in zip(v_c.tolist(), _cross3(w, lever), strict=True)]
+        return np.array(v_slide + rates.tolist())
+
+
+def _cross3(a: np.ndarray, b: np.ndarray) -> list[float]:
+    """``np.cross`` of two float64 3-vectors in Python floats: numpy's operations in numpy's
+    order (``a1 b2 - a2 b1``, ...), so the same bits, for a tenth of its cost."""
+    (a0, a1, a2), (b0, b1, b2) = a.tolist(), b.tolist()
+    return [a1 * b2 - a2 * b1, a2 * b0 - a0 * b2, a0 * b1 - a1 * b0]
 
 
 def _rot_xyz(a: float, b: float, c: float) -> np.ndarray:
-    ca, sa, cb, sb, cc, sc = np.cos(a), np.sin(a), np.cos(b), np.sin(b), np.cos(c), np.sin(c)
+    # numpy's sin/cos (not math's: they may round differently), as Python floats, which
+    # np.array takes faster than numpy scalars
+    ca, sa, cb, sb = float(np.cos(a)), float(np.sin(a)), float(np.cos(b)), float(np.sin(b))
+    cc, sc = float(np.cos(c)), float(np.sin(c))
     rx = np.array([[1, 0, 0], [0, ca, -sa], [0, sa, ca]])
     ry = np.array([[cb, 0, sb], [0, 1, 0], [-sb, 0, cb]])
     rz = np.array([[cc, -sc, 0], [sc, cc, 0], [0, 0, 1]])
@@ -146,7 +183,14 @@ def _rot_xyz(a: float, b: float, c: float) -> np.ndarray:
 
 
 class FingerForceController:
-    """Per-finger normal-force loops on Cartesian pad targets (see module docstring)."""
+    """Per-finger normal-force loops on Cartesian pad targets (see module docstring).
+
+    :meth:`apply` runs at the sensor rate, so its per-sample work is a fixed, short sequence of
+    batched numpy calls over index arrays built here (a call costs microseconds, the arithmetic
+    nanoseconds). Each batched call does the same floating-point operations, on operands of the
+    same memory layout, as the per-finger code it replaced, so the results are bit-identical
+    (``tests/test_env_speed_equivalence.py`` checks it against a per-finger reference).
+    """
 
     def __init__(self, physics: GraspPhysics, targets: GraspTargets, cfg: ControllerConfig):
         self.cfg = cfg
@@ -157,10 +201,9 @@ class FingerForceController:
         axis = targets.push[0] / np.linalg.norm(targets.push[0])
         self._common = targets.push @ axis
         self._common /= np.linalg.norm(self._common)
-        self._jacp = np.zeros((3, physics.model.nv))
+        nv = physics.model.nv
         # Per-finger arrays padded to the largest chain (the thumb's 5 actuated joints).
         n, width = len(self._fingers), max(len(fi.dofs) for fi in self._fingers)
-        self._jac_batch = np.zeros((n, 3, width))
         self._points = np.zeros((n, 3))
         self._pad_mask = np.zeros((n, width))
         self._bias_mask = np.zeros((n, width))
@@ -168,6 +211,15 @@ class FingerForceController:
         self._posture_pad = np.zeros((n, width))
         lo, hi = np.zeros((n, width)), np.zeros((n, width))
         ctrlrange = physics.model.actuator_ctrlrange
+        # mj_jac writes finger i's [3, nv] Jacobian into block i of one flat buffer whose last
+        # element is never written (always +0.0): one gather then builds the padded [F, 3, W]
+        # batch, its padding columns reading that zero as the zero-filled batch did.
+        self._jac_flat = np.zeros(n * 3 * nv + 1)
+        self._jac_blocks = [self._jac_flat[i * 3 * nv : (i + 1) * 3 * nv].reshape(3, nv)
+                            for i in range(n)]  # fmt: skip
+        gather = np.full((n, 3, width), n * 3 * nv)
+        couple_dst, couple_src = [], []  # flat [F, 3, W] entry of J1's column, distal column
+        rows = np.arange(3)[:, None] * nv
         for i, fi in enumerate(self._fingers):
             k = len(fi.dofs)
             self._pad_mask[i, :k] = 1.0
@@ -175,10 +227,31 @@ class FingerForceController:
             self._qpos_pad[i, :k] = fi.qpos
             self._posture_pad[i, :k] = targets.posture[i]
             lo[i, :k], hi[i, :k] = ctrlrange[fi.actuators, 0], ctrlrange[fi.actuators, 1]
+            gather[i, :, :k] = i * 3 * nv + rows + np.asarray(fi.dofs)
+            if fi.distal_dof >= 0:  # the passive distal joint follows J1
+                couple_dst.extend((i * 3 + r) * width + k - 1 for r in range(3))
+                couple_src.extend(i * 3 * nv + rows[:, 0] + fi.distal_dof)
+        self._gather = gather
+        self._couple_dst, self._couple_src = np.array(couple_dst, int), np.array(couple_src, int)
         self._ctrl_lo_pad, self._ctrl_hi_pad = lo, hi
         self._act_flat = np.concatenate([fi.actuators for fi in self._fingers])
         self._active = self._pad_mask.astype(bool)
+        self._active_flat = np.flatnonzero(self._active)  # target[active] as one flat take
+        self._tip_bodies = np.array([fi.body for fi in self._fingers])
+        self._pad_local = np.asarray(targets.pad_local, dtype=float)[:, :, None]  # [F, 3, 1]
+        self._tip_rot9 = np.zeros((n, 9))  # fingertip rotations, world <- tip, as read
+        self._tip_rot = self._tip_rot9.reshape(n, 3, 3)
+        self._tip_offset = np.zeros((n, 3, 1))  # R_tip @ pad_local
+        self._tip_offset0 = self._tip_offset[..., 0]
         self._damping = cfg.ik_damping * np.eye(3)
+        self._rhs = np.zeros((n, 3, 2))  # [e, J b] of the damped least-squares systems
+        self._rhs_e, self._rhs_b = self._rhs[..., 0], self._rhs[..., 1]
+        self._jac = np.zeros((n, 3, width))  # the padded batch, rebuilt by each apply
+        self._jac_1d = self._jac.reshape(-1)
+        # (output block, pad point view, body) of each finger's mj_jac call
+        self._jac_calls = list(
+            zip(self._jac_blocks, self._points, self._tip_bodies.tolist(), strict=True)
+        )
         self.reset()
 
     def reset(self, depth: np.ndarray | None = None) -> None:
@@ -209,8 +282,16 @@ class FingerForceController:
         """
         if force is None:
             force = physics.tip_contacts()[1]
-        rot = physics.data.xmat[physics.index.mount_body].reshape(3, 3)
-        return np.einsum("ij,ij->i", force, self.targets.push @ rot.T)
+        return _einsum("ij,ij->i", force, self.targets.push @ physics.views.mount_rot_t)
+
+    def pad_points(self, physics: GraspPhysics, out: np.ndarray | None = None) -> np.ndarray:
+        """Each fingertip's pad point, world [F, 3] (m), from the last forward pass. One stacked
+        matmul does every finger's ``R_tip @ pad_local`` 3x3 @ 3 product, the same product (and
+        bits) as one matmul per finger."""
+        v = physics.views
+        v.xmat.take(self._tip_bodies, axis=0, out=self._tip_rot9)
+        np.matmul(self._tip_rot, self._pad_local, out=self._tip_offset)
+        return np.add(v.xpos[self._tip_bodies], self._tip_offset0, out=out)
 
     def apply(self, physics: GraspPhysics, dt: float, force: np.ndarray | None = None) -> None:
         """One sensor-rate update: force loop, Cartesian targets, IK, actuator targets.
@@ -220,35 +301,40 @@ class FingerForceController:
         (J J^T + lambda I) x = [e, J b] yields both the task step and the thumb's null-space
         projection of the posture bias b.
         """
-        m, d = physics.model.ptr, physics.data.ptr
+        v = physics.views
+        m, d = v.model, v.data
         cfg = self.cfg
-        normal = self.measured_normal(physics, force)
+        if force is None:
+            force = physics.tip_contacts()[1]
+        push, rot_t = self.targets.push, v.mount_rot_t
+        normal = _einsum("ij,ij->i", force, push @ rot_t)
         depth = self.depth + cfg.force_gain * dt * (self.desired - normal)
         depth -= (depth @ self._common) * self._common
-        self.depth = np.clip(depth, *cfg.depth_limits)
+        self.depth = depth = _clip(depth, *cfg.depth_limits)
 
-        mb = physics.index.mount_body
-        rot = d.xmat[mb].reshape(3, 3)
-        goal = d.xpos[mb] + (self.targets.contact + self.depth[:, None] * self.targets.push) @ rot.T
-        jac = self._jac_batch
-        jac[:] = 0.0
-        for i, fi in enumerate(self._fingers):
-            mujoco.mj_jac(m, d, self._jacp, None, self._pad_world(d, i), fi.body)
-            jac[i, :, : len(fi.dofs)] = self._jacp[:, fi.dofs]
-            if fi.distal_dof >= 0:  # the passive distal joint follows J1
-                jac[i, :, len(fi.dofs) - 1] += DISTAL_COUPLING * self._jacp[:, fi.distal_dof]
-        q = d.qpos[self._qpos_pad] * self._pad_mask
-        err = goal - self._points
+        goal = v.mount_pos + (self.targets.contact + depth[:, None] * push) @ rot_t
+        points = self.pad_points(physics, out=self._points)
+        for block, point, body in self._jac_calls:
+            mujoco.mj_jac(m, d, block, None, point, body)
+        jac = self._jac_flat.take(self._gather, out=self._jac)  # [F, 3, W]
+        self._jac_1d[self._couple_dst] += DISTAL_COUPLING * self._jac_flat[self._couple_src]
+        q = v.qpos[self._qpos_pad] * self._pad_mask
         bias = cfg.posture_gain * (self._posture_pad - q) * self._bias_mask
-        jb = np.einsum("fij,fj->fi", jac, bias)
-        lhs = np.einsum("fij,fkj->fik", jac, jac) + self._damping
-        sol = np.linalg.solve(lhs, np.stack([err, jb], axis=-1))  # [F, 3, 2]
-        jt = jac.transpose(0, 2, 1)
-        dq = np.einsum("fji,fi->fj", jt, sol[..., 0] - sol[..., 1]) + bias
-        target = np.clip(q + dq, self._ctrl_lo_pad, self._ctrl_hi_pad)
-        d.ctrl[self._act_flat] = target[self._active]
+        np.subtract(goal, points, out=self._rhs_e)  # the task-space error e
+        self._rhs_b[...] = _einsum("fij,fj->fi", jac, bias)  # (out= would change its strides)
+        lhs = _einsum("fij,fkj->fik", jac, jac) + self._damping
+        sol = _solve(lhs, self._rhs)  # [F, 3, 2]
+        # J^T (x_e - x_b): "fij,fi->fj" on J is "fji,fi->fj" on its transpose view, label for
+        # label the same strides
+        dq = _einsum("fij,fi->fj", jac, sol[..., 0] - sol[..., 1]) + bias
+        target = _clip(q + dq, self._ctrl_lo_pad, self._ctrl_hi_pad)
+        v.ctrl[self._act_flat] = target.take(self._active_flat)
 
-    def _pad_world(self, d, i: int) -> np.ndarray:
-        body = self._fingers[i].body
-        self._points[i] = d.xpos[body] + d.xmat[body].reshape(3, 3) @ self.targets.pad_local[i]
-        return self._points[i]
+
+def _solve(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``np.linalg.solve`` for stacked float64 systems without its per-call argument checks
+    (~15 us): the same LAPACK gufunc on the same inputs, hence the same bits. The controller's
+    systems J J^T + lambda I are positive definite, so the singular-matrix error it skips (here
+    a NaN result and a RuntimeWarning) cannot arise; nor for the base's hinge-rate system, whose
+    determinant cos(b) is never exactly 0 in floating point."""
+    return _umath_linalg.solve(a, b, signature="dd->d")

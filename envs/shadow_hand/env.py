@@ -49,11 +49,25 @@ __all__ = ["ShadowHandGraspEnv", "make_env", "quat_rotate"]
 # action bounds: |v| <= 0.5 m/s, |omega| <= 3 rad/s per axis; 0 <= F* <= controller max
 MAX_LINEAR_VELOCITY = 0.5
 MAX_ANGULAR_VELOCITY = 3.0
+# observation dtypes whose conversion numpy does (on the CPU); others go through torch
+_NUMPY_DTYPES = {torch.float32: np.float32, torch.float64: np.float64}
 
 
 def quat_rotate(q: np.ndarray, v: np.ndarray) -> np.ndarray:
     """Rotate ``v`` [3] by the unit quaternion ``q`` [4] (w, x, y, z), e.g. a free joint's
-    body-frame angular velocity into world frame."""
+    body-frame angular velocity into world frame: ``v + 2 u x (u x v + w v)``.
+
+    A single float64 rotation (each observation's) is written out in Python floats: the same
+    IEEE operations in the same order as ``np.cross`` (``a1 b2 - a2 b1``, ...), so the same
+    bits, without two ``np.cross`` calls (~50 us each)."""
+    q, v = np.asarray(q), np.asarray(v)
+    if q.shape == (4,) and v.shape == (3,) and q.dtype == v.dtype == np.float64:
+        w, x, y, z = q.tolist()
+        a, b, c = v.tolist()
+        t0, t1, t2 = (y * c - z * b) + w * a, (z * a - x * c) + w * b, (x * b - y * a) + w * c
+        return np.array(
+            [a + 2 * (y * t2 - z * t1), b + 2 * (z * t0 - x * t2), c + 2 * (x * t1 - y * t0)]
+        )
     w, u = q[0], q[1:]
     return v + 2 * np.cross(u, np.cross(u, v) + w * v)
 
@@ -133,9 +147,7 @@ class ShadowHandGraspEnv(EnvBase):
         obs = self.reset_task()
         self._steps = 0
         self._held_time = 0.0
-        out = self._observation(obs)
-        out.update(done_flags(False, False, self.device))
-        return out
+        return self._observation(obs, done_flags(False, False, self.device))
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         action = tensordict.get("action")
@@ -157,10 +169,8 @@ class ShadowHandGraspEnv(EnvBase):
         truncated = not lost and self._steps * self.control_period >= (
             self.task_cfg.duration - 1e-9
         )
-        out = self._observation(obs)
-        out.set("reward", torch.zeros(1, dtype=self.dtype, device=self.device))
-        out.update(done_flags(lost, truncated, self.device))
-        return out
+        reward = {"reward": torch.zeros(1, dtype=self.dtype, device=self.device)}
+        return self._observation(obs, {**reward, **done_flags(lost, truncated, self.device)})
 
     # --- the simulation, one control period at a time (what a hand server drives) ---
     # Named accessors in the manner of dm_control's cartpole (``physics.cart_position()``): the
@@ -232,13 +242,22 @@ class ShadowHandGraspEnv(EnvBase):
         return self._task.fingers.desired.copy()
 
     # --- helpers ---
-    def _observation(self, obs: dict[str, np.ndarray]) -> TensorDict:
+    def _observation(
+        self, obs: dict[str, np.ndarray], extra: dict[str, torch.Tensor] | None = None
+    ) -> TensorDict:
+        """The TensorDict of a raw observation, with ``extra`` entries (reward, done flags)
+        after its own, in one construction rather than a set / update each."""
         force, position, contact = self._sensor.read(obs, self._rng)
         q = obs["object_quaternion"]
         vel = obs["object_velocity"]
         angular_world = quat_rotate(q, vel[3:])  # free-joint angular velocity is body-frame
+        np_dtype = _NUMPY_DTYPES.get(self.dtype) if self.device.type == "cpu" else None
 
         def t(x):
+            if np_dtype is not None:
+                # numpy's float64 -> dtype cast is the same IEEE rounding as torch's; it and
+                # from_numpy cost ~4 us against ~13 us for as_tensor(..., dtype=...)
+                return torch.from_numpy(np.asarray(x).astype(np_dtype, copy=False))
             return torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
 
         return TensorDict(
@@ -261,6 +280,7 @@ class ShadowHandGraspEnv(EnvBase):
                     "slip": t(obs["slip"]),
                     "grasp_duration": t([self._held_time]),
                 },
+                **(extra or {}),
             },
             batch_size=(),
             device=self.device,

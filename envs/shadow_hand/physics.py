@@ -2,6 +2,8 @@
 
 The accessors return views or small copies of ``mjData`` through index arrays resolved once per
 model: they sit on the sensor-rate hot path and avoid dm_control's string-indexed ``named`` views.
+:attr:`GraspPhysics.views` goes one step further for the per-sample loop (controller, recording):
+the raw ``mjModel``/``mjData`` and their arrays, bound once, so a sample pays no wrapper lookups.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from dm_control import mujoco as dm_mujoco
 
 from envs.shadow_hand.scene import BASE_JOINTS, GRASP_FINGERS
 
-__all__ = ["GraspPhysics", "SceneIndex"]
+__all__ = ["DataViews", "GraspPhysics", "SceneIndex"]
 
 # Actuated joints of each grasping finger, in chain order. The distal J0 joints are unactuated:
 # a slack tendon couples them to J1 (J0 ~ DISTAL_COUPLING * J1).
@@ -98,10 +100,28 @@ class SceneIndex:
         self.tip_bodies = np.array([fi.body for fi in self.fingers])
 
 
+class DataViews:
+    """The raw ``mjModel``/``mjData`` of a physics and views of the ``mjData`` arrays the
+    sensor-rate loop reads and writes, fetched once: each dm_control wrapper lookup
+    (``physics.data.ptr.xpos``) costs about a microsecond, and a sample makes dozens. The views
+    alias ``mjData``'s buffers, which live as long as that ``mjData`` (rebound on a reload)."""
+
+    def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, index: SceneIndex):
+        self.model, self.data = model, data
+        self.qpos, self.qvel, self.ctrl = data.qpos, data.qvel, data.ctrl
+        self.xpos, self.xquat, self.sensordata = data.xpos, data.xquat, data.sensordata
+        self.xmat = data.xmat  # [nbody, 9]
+        mount = index.mount_body
+        self.mount_pos = data.xpos[mount]  # [3] world
+        self.mount_rot = data.xmat[mount].reshape(3, 3)  # world <- mount
+        self.mount_rot_t = self.mount_rot.T  # mount <- world
+
+
 class GraspPhysics(dm_mujoco.Physics):
     """Physics of the Shadow Hand grasp scene."""
 
     _index: SceneIndex | None = None
+    _views: DataViews | None = None
 
     @property
     def index(self) -> SceneIndex:
@@ -109,9 +129,19 @@ class GraspPhysics(dm_mujoco.Physics):
             self._index = SceneIndex(self.model.ptr)
         return self._index
 
+    @property
+    def views(self) -> DataViews:
+        """Raw model/data and cached array views for the hot loop (see :class:`DataViews`);
+        rebuilt after dm_control replaces the data (every replacement goes through
+        ``_reload_from_data``)."""
+        if self._views is None:
+            self._views = DataViews(self.model.ptr, self.data.ptr, self.index)
+        return self._views
+
     def _reload_from_data(self, data):  # dm_control hook: the model may have changed
         super()._reload_from_data(data)
         self._index = None
+        self._views = None
 
     # --- object (ground truth, for evaluation and the observed-state baselines only) ---
     def object_position(self) -> np.ndarray:
@@ -162,5 +192,5 @@ class GraspPhysics(dm_mujoco.Physics):
 
         Values are those of the last forward pass (the state at the start of the last step).
         """
-        block = self.data.ptr.sensordata[self.index.tip_block]
+        block = self.views.sensordata[self.index.tip_block]
         return block[:, 0] > 0, block[:, 1:4], block[:, 4:7]

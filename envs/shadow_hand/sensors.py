@@ -21,6 +21,11 @@ import dataclasses
 
 import numpy as np
 
+try:  # the C function np.einsum (optimize=False) ends in: same kernel, no Python wrapper
+    from numpy._core.multiarray import c_einsum as _einsum
+except ImportError:  # pragma: no cover - another numpy layout
+    _einsum = np.einsum
+
 __all__ = ["TactileSensorConfig", "TactileSensorModel"]
 
 
@@ -108,7 +113,7 @@ class TactileSensorModel:
         cfg = self.cfg
         rot = window["pad_rotation"]
         found = window["tactile_contact"]
-        f_local = np.einsum("wfji,wfj->wfi", rot, window["tactile_force"])
+        f_local = _einsum("wfji,wfj->wfi", rot, window["tactile_force"])
         loc = window["tactile_location"]
         if not cfg.ideal:
             if cfg.force_noise > 0:
@@ -117,7 +122,9 @@ class TactileSensorModel:
             if cfg.location_noise > 0:
                 loc = loc + rng.normal(0.0, cfg.location_noise, loc.shape)
             loc = _quantise(loc, cfg.location_resolution)
-        contact = found & (np.linalg.norm(f_local, axis=-1) > cfg.contact_threshold)
+        # |f| as np.linalg.norm(f_local, axis=-1) computes it, without its argument handling
+        magnitude = np.sqrt(np.add.reduce(f_local * f_local, axis=-1))
+        contact = found & (magnitude > cfg.contact_threshold)
         loc = np.where(contact[..., None], loc, self.pad_centre)
         return f_local, loc, contact
 
@@ -131,6 +138,6 @@ class TactileSensorModel:
         the forward kinematics of the joint positions)."""
         f_local, loc, contact = self.measure(window, rng)
         rot, pad = window["pad_rotation"], window["pad_position"]
-        force = np.einsum("wfij,wfj->wfi", rot, f_local)
-        position = pad + np.einsum("wfij,wfj->wfi", rot, loc)
+        force = _einsum("wfij,wfj->wfi", rot, f_local)
+        position = pad + _einsum("wfij,wfj->wfi", rot, loc)
         return force, position, contact

@@ -116,7 +116,7 @@ class GraspTask(base.Task):
         self._sample_dt = dt * self.physics_steps_per_sample
         self._gravity = physics.model.opt.gravity.copy()
         self._window: dict[str, np.ndarray] = {}
-        self._last_contacts = physics.tip_contacts()  # latest sensor sample (flag, force, pos)
+        self._last_force = physics.tip_contacts()[1]  # latest sensor sample's forces [F, 3]
         self._lost = False
         self._slip = 0.0
         self._rel0 = np.zeros(3)
@@ -180,7 +180,7 @@ class GraspTask(base.Task):
             )
             d.qpos[i : i + 3] = np.asarray(self.scene.object_offset) + jitter
             d.qpos[i + 3 : i + 7] = (1, 0, 0, 0)
-        self._last_contacts = physics.tip_contacts()
+        self._last_force = physics.tip_contacts()[1]
         self.fingers.reset(depth=np.full(len(self.targets.push), -0.002))
         self.base.reset(physics)
         self.fingers.set_grasp_force(self.acquisition_grasp_force())
@@ -238,78 +238,90 @@ class GraspTask(base.Task):
         self._window = win
 
     def _record_window(self, physics: GraspPhysics) -> dict[str, np.ndarray]:
-        """Run one control period of sensor samples and record them."""
-        w = self.cfg.samples_per_step
-        win = self._empty_window()
-        for k in range(w):
-            self._substep(physics)
-            contact, force, pos = self._last_contacts
-            pad_x, pad_r = physics.fingertip_frames()
-            win["tactile_force"][k] = force
-            win["tactile_position"][k] = pos
-            win["tactile_location"][k] = np.einsum("fji,fj->fi", pad_r, pos - pad_x)
-            win["pad_position"][k] = pad_x
-            win["pad_rotation"][k] = pad_r
-            win["tactile_contact"][k] = contact
-            win["object_position"][k] = physics.object_position()
-            if self.cfg.record_proprio:
-                d = physics.data.ptr
-                b = physics.index.mount_body
-                win["joint_positions"][k], win["joint_velocities"][k] = self._sample_joints
-                win["base_position"][k] = d.xpos[b]
-                win["base_quaternion"][k] = d.xquat[b]
-            # the sensors are from the forward pass at the start of the sample's last mj_step
-            win["tactile_time"][k] = physics.data.time - physics.model.opt.timestep - self._t0
-        return win
+        """Run one control period of sensor samples and record them.
 
-    def _substep(self, physics: GraspPhysics) -> None:
-        """Controller update on the latest sensor sample, then physics to the next sample."""
-        d = physics.data.ptr
-        dt = self._sample_dt
-        self.fingers.apply(physics, dt, self._last_contacts[1])
-        self.base.apply(physics, d.time + 0.5 * dt)
-        n = self.physics_steps_per_sample
-        if self.cfg.record_proprio:
-            if n > 1:
-                mujoco.mj_step(physics.model.ptr, d, n - 1)
-            # joints at the instant of the last forward pass (the sensors' instant): mj_step
-            # integrates qpos after the pass that computes the sensors and the body poses
-            index = physics.index
-            self._sample_joints = (d.qpos[index.hand_qpos].copy(), d.qvel[index.hand_dofs].copy())
-            mujoco.mj_step(physics.model.ptr, d, 1)
-        else:
-            mujoco.mj_step(physics.model.ptr, d, n)
-        self._last_contacts = physics.tip_contacts()
-
-    def _object_in_hand(self, physics: GraspPhysics) -> np.ndarray:
-        """Object centre relative to the mean pad point, hand-mount frame, m."""
-        _, rot = physics.mount_pose()
-        d = physics.data
-        pads = np.stack(
-            [
-                d.xpos[fi.body] + d.xmat[fi.body].reshape(3, 3) @ p
-                for fi, p in zip(physics.index.fingers, self.targets.pad_local, strict=True)
-            ]
-        )
-        return rot.T @ (physics.object_position() - pads.mean(0))
-
-    def _empty_window(self) -> dict[str, np.ndarray]:
+        Each sample copies what it needs straight into the window's buffers (the sensor block,
+        the fingertip poses, the object centre, the time); the derived keys (force, position and
+        contact split from the sensor block, the contact location in the fingertip frame, the
+        episode time) are computed once for the whole window, with the same elementwise
+        operations the per-sample code did, so the window is bit-identical and a sample costs
+        a handful of numpy calls. Every window gets new arrays: the observation hands them out."""
         w, f = self.cfg.samples_per_step, len(self.targets.push)
         nj = len(self._hand_qpos_index)
-        return {
-            "tactile_force": np.zeros((w, f, 3)),
-            "tactile_position": np.zeros((w, f, 3)),
-            "tactile_location": np.zeros((w, f, 3)),
-            "pad_position": np.zeros((w, f, 3)),
-            "pad_rotation": np.zeros((w, f, 3, 3)),
-            "tactile_contact": np.zeros((w, f), dtype=bool),
-            "tactile_time": np.zeros(w),
-            "object_position": np.zeros((w, 3)),
+        v = physics.views
+        index = physics.index
+        xpos, xmat, tips, obj = v.xpos, v.xmat, index.tip_bodies, index.object_body
+        sens = np.empty((w, f, 7))  # per sample: the sensor block [found, force (3), pos (3)]
+        pad_x, pad_r, obj_x = np.empty((w, f, 3)), np.empty((w, f, 3, 3)), np.empty((w, 3))
+        pad_r9 = pad_r.reshape(w, f, 9)
+        times = np.empty(w)
+        proprio = {
             "joint_positions": np.zeros((w, nj)),
             "joint_velocities": np.zeros((w, nj)),
             "base_position": np.zeros((w, 3)),
             "base_quaternion": np.zeros((w, 4)),
         }
+        record = proprio if self.cfg.record_proprio else None
+        for k in range(w):
+            self._substep(physics, sens[k], record, k)
+            xpos.take(tips, axis=0, out=pad_x[k])
+            xmat.take(tips, axis=0, out=pad_r9[k])
+            obj_x[k] = xpos[obj]
+            times[k] = v.data.time
+        force, pos = sens[:, :, 1:4].copy(), sens[:, :, 4:7].copy()
+        return {
+            "tactile_force": force,
+            "tactile_position": pos,
+            "tactile_location": np.einsum("wfji,wfj->wfi", pad_r, pos - pad_x),
+            "pad_position": pad_x,
+            "pad_rotation": pad_r,
+            "tactile_contact": sens[:, :, 0] > 0,
+            # the sensors are from the forward pass at the start of the sample's last mj_step
+            "tactile_time": times - physics.model.opt.timestep - self._t0,
+            "object_position": obj_x,
+            **proprio,
+        }
+
+    def _substep(
+        self,
+        physics: GraspPhysics,
+        out: np.ndarray | None = None,
+        proprio: dict[str, np.ndarray] | None = None,
+        k: int = 0,
+    ) -> None:
+        """Controller update on the latest sensor sample, then physics to the next sample.
+
+        The new sample's sensor block [F, 7] (found, force, position per fingertip) is written to
+        ``out`` (else a new array) and its force becomes the latest sample; ``proprio`` (the
+        window's proprioception buffers) gets the joints and the base pose of sample ``k``."""
+        v = physics.views
+        m, d = v.model, v.data
+        dt = self._sample_dt
+        self.fingers.apply(physics, dt, self._last_force)
+        self.base.apply(physics, d.time + 0.5 * dt)
+        n = self.physics_steps_per_sample
+        if proprio is not None:
+            if n > 1:
+                mujoco.mj_step(m, d, n - 1)
+            # joints at the instant of the last forward pass (the sensors' instant): mj_step
+            # integrates qpos after the pass that computes the sensors and the body poses
+            index = physics.index
+            v.qpos.take(index.hand_qpos, out=proprio["joint_positions"][k])
+            v.qvel.take(index.hand_dofs, out=proprio["joint_velocities"][k])
+            mujoco.mj_step(m, d, 1)
+            b = index.mount_body
+            proprio["base_position"][k] = v.xpos[b]
+            proprio["base_quaternion"][k] = v.xquat[b]
+        else:
+            mujoco.mj_step(m, d, n)
+        block = v.sensordata.take(physics.index.tip_block, out=out)
+        self._last_force = block[:, 1:4]
+
+    def _object_in_hand(self, physics: GraspPhysics) -> np.ndarray:
+        """Object centre relative to the mean pad point, hand-mount frame, m."""
+        v = physics.views
+        pads = self.fingers.pad_points(physics)
+        return v.mount_rot_t @ (v.xpos[physics.index.object_body] - pads.mean(0))
 
 
 class GraspEnvironment(control.Environment):
