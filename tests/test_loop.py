@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import os
 import signal
 import subprocess
@@ -56,6 +57,8 @@ def rows(path: Path) -> list[dict]:
         ("method.energy_scale=0", "method.energy_scale"),
         ("method.force_scale=nan", "method.force_scale"),
         ("model.clip_quantile=0.7", "model.clip_quantile"),
+        ("model.spectral=halton", "model.spectral"),
+        ("model.calibration_folds=1", "model.calibration_folds"),
         ("task.control_period=0", "task.control_period"),  # was a ZeroDivisionError
         ("task.object.mass=4.8", "task.object.mass"),  # heavier than 3 mu F*_max can hold
         ("task.duration=inf", "task.duration"),
@@ -79,6 +82,28 @@ def test_env_level_errors_come_before_anything_on_disk_moves(tmp_path):
         with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
             LearningRun(load_config(good + bad), echo=lambda *a: None)
         assert sorted(p.name for p in tmp_path.iterdir()) == before
+
+
+def test_model_options_reach_the_model_and_a_run_learns_with_them(tmp_path):
+    """model.spectral / learn_frequencies / calibration_folds build that model, its learned
+    spectral points are saved in the checkpoint, and a checkpoint written before these fields
+    existed (its model identity without them) still resumes under their defaults."""
+    from torchrl_energy.loop import _comparable, _identity
+
+    opts = ["model.spectral=orthogonal", "model.learn_frequencies=true",
+            "model.calibration_folds=3"]  # fmt: skip
+    cfg = load_config(TINY + [f"out_dir={tmp_path}", "loop.trials=2", "log.plots=false", *opts])
+    run = LearningRun(cfg, echo=lambda *a: None)
+    assert run.model.spectral == "orthogonal" and run.model.learn_frequencies
+    omega0 = run.model.omega.clone()
+    metrics = run.run()
+    assert len(metrics) == 2 and all(math.isfinite(r["grasp_duration"]) for r in metrics)
+    saved = torch.load(run.dir / "checkpoint.pt", weights_only=False)["model"]["omega"]
+    assert not torch.equal(saved, omega0)  # the frequencies were fitted, and saved
+    old = _identity(load_config(TINY))
+    for name in ("spectral", "learn_frequencies", "calibration_folds"):
+        old["model"].pop(name)
+    assert _comparable(old) == _comparable(_identity(load_config(TINY)))
 
 
 def test_unknown_field_and_unknown_recipe_are_rejected():

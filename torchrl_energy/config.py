@@ -148,6 +148,9 @@ class ModelConfig:
     learning_rate: float = 0.05
     max_points: int = 2000  # hyperparameters are fitted on at most this many transitions
     clip_quantile: float = 0.01  # energy states are clipped to [q, 1 - q] of the data to fit
+    spectral: str = "iid"  # spectral points: iid Gaussian, "orthogonal" or "sobol" (same kernel)
+    learn_frequencies: bool = False  # fit the spectral points too (SSGP, with their prior)
+    calibration_folds: int = 0  # >= 2: widen the predictive spread by blocked cross-validation
 
 
 @dataclasses.dataclass
@@ -576,6 +579,10 @@ def validate(cfg: TrainConfig) -> None:
     _check(mo.max_points >= 1, "model.max_points", f"must be >= 1, got {mo.max_points}")
     _check(0 <= mo.clip_quantile < 0.5, "model.clip_quantile",
            f"must be in [0, 0.5), got {mo.clip_quantile}")  # fmt: skip
+    _check(mo.spectral in ("iid", "orthogonal", "sobol"), "model.spectral",
+           f"must be 'iid', 'orthogonal' or 'sobol', got {mo.spectral!r}")  # fmt: skip
+    _check(mo.calibration_folds == 0 or mo.calibration_folds >= 2, "model.calibration_folds",
+           f"must be 0 (off) or >= 2, got {mo.calibration_folds}")  # fmt: skip
     _check(cfg.model.num_features >= 2 and cfg.model.num_features % 2 == 0,
            "model.num_features", "must be even and >= 2")  # fmt: skip
     lp = cfg.loop

@@ -130,6 +130,9 @@ class LearningRun:
             state_dim=6 if observed else 10,
             num_features=cfg.model.num_features,
             seed=cfg.seed,
+            spectral=cfg.model.spectral,
+            learn_frequencies=cfg.model.learn_frequencies,
+            calibration_folds=cfg.model.calibration_folds,
             state_key=self.state_key,
             next_state_key=("next", *self.state_key),
         )
@@ -534,8 +537,12 @@ def _upgraded_identity(identity: dict) -> dict:
 
 def _comparable(identity: dict) -> dict:
     """A checkpoint's identity without the fields a resume may change."""
+    from torchrl_energy.config import ModelConfig
+
     identity = _upgraded_identity(identity)
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in identity.items()}
+    if isinstance(out.get("model"), dict):  # model fields added since: their defaults then
+        out["model"] = {**dataclasses.asdict(ModelConfig()), **out["model"]}
     for name in RESUMABLE:
         group, field = name.split(".")
         out.get(group, {}).pop(field, None)
