@@ -15,8 +15,12 @@ where the forces have settled), each seed's final force, and the learned trials 
 object; ``wall_s_whole_run`` is the median wall time of a run (target: under a minute on one
 core).
 
+``run_wall_s``, ``run_wall_s_before`` and ``speedup``: a whole run of this code beside the same
+run of the code before the speed work, at the same time on two cores (``before_after.py``; 3-trial
+runs and one repeat with ``--quick``, 10 trials and 3 repeats otherwise; ``--no-before`` skips).
+
     python benchmarks/learning.py [--quick] [--whole-runs] [--seeds 3] [--whole-seeds 3]
-                                  [--trials 10] [--workers 2]
+                                  [--trials 10] [--workers 2] [--no-before]
 
 The last line of output is one JSON object.
 """
@@ -81,6 +85,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--trials", type=int, default=None)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--out", default="benchmarks/out/learning")
+    parser.add_argument("--no-before", action="store_true", help="skip run_wall_s_before")
     parser.add_argument("overrides", nargs="*", help="recipe overrides for every run")
     args = parser.parse_args(argv)
     seeds = args.seeds or (3 if args.quick else 5)
@@ -127,6 +132,12 @@ def main(argv: list[str] | None = None) -> dict:
     }
     if args.whole_runs:
         summary.update(_whole_runs(args))
+    if not args.no_before:
+        from before_after import compare
+
+        ba = compare(trials=3 if args.quick else 10, repeats=1 if args.quick else 3)
+        summary.update({k: ba[k] for k in ("run_wall_s", "run_wall_s_before", "speedup",
+                                           "run_trials", "before_commit")})  # fmt: skip
     print(json.dumps(summary))
     return summary
 
