@@ -314,6 +314,17 @@ class PMPC(TensorDictModuleBase):
         }
         return {k: v.to(dtype).contiguous() for k, v in prep.items()}
 
+    def _rollout_start(self, prep: dict, forces: torch.Tensor):
+        """What both particle rollouts start from: the candidates' leading shape [*B, C], every
+        step's phases without the state term [H, N, M + 1] and the start states [N, D], with the
+        candidates of every batch element in one row dimension N."""
+        forces = forces.to(prep["x0"].dtype)
+        lead = forces.shape[:-1]  # [*B, C]
+        n, dim = math.prod(lead), prep["x0"].shape[-1]
+        phase = prep["proj_v"].unsqueeze(-3) + forces.unsqueeze(-1) * prep["wf"]
+        phase = phase.reshape(n, self.horizon, -1).transpose(0, 1).contiguous()
+        return lead, phase, prep["x0"].unsqueeze(-2).expand(*lead, dim).reshape(n, dim)
+
     def _particle_cost(self, prep: dict, forces: torch.Tensor) -> torch.Tensor:
         """Mean (+ risk x std) over particles of the summed expected cost: [*B, C].
 
@@ -325,14 +336,9 @@ class PMPC(TensorDictModuleBase):
         imagined states after the loop."""
         out = prep["out"]  # [P, M + 1, D]
         p, dim = out.shape[0], out.shape[-1]
-        forces = forces.to(prep["x0"].dtype)
-        lead = forces.shape[:-1]  # [*B, C]
-        n = math.prod(lead)
-        # phases of every step without the state term: [H, N, M + 1]
-        phase = prep["proj_v"].unsqueeze(-3) + forces.unsqueeze(-1) * prep["wf"]
-        phase = phase.reshape(n, self.horizon, -1).transpose(0, 1).contiguous()
+        lead, phase, x = self._rollout_start(prep, forces)
+        n = x.shape[0]
         wx = prep["wx"]  # [D, M + 1]
-        x = prep["x0"].unsqueeze(-2).expand(*lead, dim).reshape(n, dim)
         lo, hi = prep["lo"], prep["hi"]
         grad = torch.is_grad_enabled()  # the sine's backward needs its input kept
         xs = []
@@ -405,15 +411,11 @@ class PMPC(TensorDictModuleBase):
         p, dim = out.shape[0], out.shape[-1]
         interp = self.interp.to(prep["x0"].dtype)  # [K, H]
         kn = interp.shape[0]
-        forces = forces.to(prep["x0"].dtype)
-        lead = forces.shape[:-1]
-        n = math.prod(lead)
+        lead, phase, x = self._rollout_start(prep, forces)
+        n = x.shape[0]
         half = (prep["wx"].shape[-1] - 1) // 2
-        phase = prep["proj_v"].unsqueeze(-3) + forces.unsqueeze(-1) * prep["wf"]
-        phase = phase.reshape(n, self.horizon, -1).transpose(0, 1).contiguous()
         wx, wf = prep["wx"], prep["wf"]
         lo, hi = prep["lo"], prep["hi"]
-        x = prep["x0"].unsqueeze(-2).expand(*lead, dim).reshape(n, dim)
         dx = None  # d x / d knots: [K, P, N, D]; zero at the start
         xs, dxs = [], []
         for h in range(self.horizon):
