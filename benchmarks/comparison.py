@@ -14,6 +14,18 @@ budget (``loop.success_trials=0``): stopping after 3 successes would make "final
 all methods are compared at the same point, trials 8-10. Finished runs are skipped, so
 rerunning resumes. ``--quick``: one seed, 6 trials.
 
+``--tier dynamic`` runs the same comparison on the dynamic tier (``recipes/task/dyn_*.yaml``, 17
+pairs) over 5 seeds into ``benchmarks/out/dynamic_comparison``: the four learning methods, the
+Feedback-Ctrl gain that did best on the default tier (K = 20) and the tier's best single fixed
+force (``method=fixed_force_14n``, 14 N: the force of the 1 N grid that maximises the mean grasp
+duration over the pairs in ``benchmarks/fixed_force.py --tier dynamic``). The sweep goes seed by
+seed (every pair and method of seed 0 first), the pairs with the largest least holding force
+first, so a sweep stopped part-way leaves whole seeds. Per pair and method it reports the final
+grasp duration, the slip (privileged, evaluation only: the largest displacement of the object in
+the hand per trial), the final force over the pair's least holding force, the learned trials that
+lost the object and the interaction time to the first 25 s grasp. ``--quick``: seed 0, three
+pairs, Energy-Tactile and the fixed force, 4 trials.
+
 The last line of output is one JSON object.
 """
 
@@ -21,17 +33,38 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import subprocess
 import sys
 import time
 
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+from torchrl_energy.config import LEARNING_METHODS  # noqa: E402
+
 METHODS = (
     "energy_tactile,energy_observed,object_observed,interaction_observed,fixed_force,"
     "feedback_ctrl_k0,feedback_ctrl_k5,feedback_ctrl_k10,feedback_ctrl_k20,feedback_ctrl_k40"
 )
 TASKS = {"z_lift": "zlift_900g", "xz_circle": "xzcircle_900g", "y_rotate": "yrotate_900g"}
+
+# The dynamic tier: its 17 pairs, the largest least holding force first (fixed-force analysis).
+DYN_TASKS = (
+    "dyn_xzcircle_900g_mu05", "dyn_zlift_900g_mu05", "dyn_hammer_xzcircle", "dyn_xzcircle_900g",
+    "dyn_mixed_900g", "dyn_xzcircle_500g_mu05", "dyn_zlift_500g_mu05", "dyn_zlift_900g",
+    "dyn_xzcircle_500g", "dyn_prism_xzcircle", "dyn_prism_zlift", "dyn_zlift_500g",
+    "dyn_hammer_zlift", "dyn_xzcircle_100g_mu05", "dyn_zlift_100g_mu05", "dyn_xzcircle_100g",
+    "dyn_zlift_100g",
+)  # fmt: skip
+DYN_METHODS = (
+    "energy_tactile,interaction_observed,energy_observed,object_observed,feedback_ctrl_k20,"
+    "fixed_force_14n"
+)
+DYN_SEEDS = "0,1,2,3,4"
+DYN_OUT = "benchmarks/out/dynamic_comparison"
+TARGET = 25.0
+SLIP_TIE_FLOOR_MM = 1.0  # "one slips >= 2x another" counts only when the larger slip is >= this
 
 
 def _tail_mean(rows: list[dict], key: str) -> float:
@@ -54,13 +87,139 @@ def _learned_lost(rows: list[dict], target: float) -> tuple[int, int]:
     return len(learned), sum(r["grasp_duration"] < target - 1e-6 for r in learned)
 
 
+def load_tier_runs(out: str, tasks, methods, seeds) -> dict[str, dict[str, list[list[dict]]]]:
+    """``{method: {task: [rows of each seed's run]}}`` from ``<out>/<task>_<method>_seed<k>``."""
+    runs: dict[str, dict[str, list[list[dict]]]] = {}
+    for method in methods:
+        for task in tasks:
+            for seed in seeds:
+                path = os.path.join(out, f"{task}_{method}_seed{seed}", "metrics.jsonl")
+                if not os.path.exists(os.path.join(os.path.dirname(path), "done")):
+                    continue  # unfinished: its rows are not a whole run yet
+                rows = [json.loads(line) for line in open(path) if line.strip()]
+                if rows:
+                    runs.setdefault(method, {}).setdefault(task, []).append(rows)
+    return runs
+
+
+def _first_25s(rows: list[dict]) -> float:
+    return next(
+        (r["interaction_time"] for r in rows if r["grasp_duration"] >= TARGET - 1e-6), math.inf
+    )
+
+
+def _median_or_none(xs: list[float]) -> float | None:
+    m = statistics.median(xs) if xs else math.inf
+    return None if math.isinf(m) else round(m, 2)
+
+
+def dynamic_summary(runs: dict, least_hold: dict[str, float | None]) -> dict:
+    """Per pair and method of the dynamic tier, the comparison's measures (medians over seeds).
+
+    ``final_grasp_duration``, ``final_slip_mm`` and ``final_force``: the mean of a run's last 3
+    trials; ``force_over_least``: ``final_force`` / the pair's least holding force (fixed-force
+    analysis); ``slip_per_trial``: per trial index, the median over seeds of the trial's largest
+    slip (mm); ``learned_lost``: learned trials that ended before 25 s, summed over seeds, of how
+    many; ``time_to_25s``: interaction time to the first 25 s grasp (a run without one counts as
+    never; null when the median never got there) and ``reached``, the runs that got there.
+
+    ``separated``: the pairs on which the learning methods do not all tie, i.e. one ends >= 1 s
+    shorter than another (one below 25 s) or one slips >= 2x another (the larger >= 1 mm).
+    """
+    pairs: dict[str, dict] = {}
+    for method, by_task in runs.items():
+        for task, rs in by_task.items():
+            finals = [_final(r) for r in rs]
+            slips = [
+                _tail_mean(r, "max_slip_mm") for r in rs if r[-1].get("max_slip_mm") is not None
+            ]
+            forces = [_final_force(r) for r in rs]
+            counts = [_learned_lost(r, TARGET) for r in rs]
+            firsts = [_first_25s(r) for r in rs]
+            n_trials = max(len(r) for r in rs)
+            per_trial = []
+            for k in range(n_trials):
+                xs = [
+                    r[k]["max_slip_mm"]
+                    for r in rs
+                    if len(r) > k and r[k].get("max_slip_mm") is not None
+                ]
+                per_trial.append(round(statistics.median(xs), 2) if xs else None)
+            least = least_hold.get(task)
+            force = statistics.median(forces)
+            pairs.setdefault(task, {})[method] = {
+                "seeds": len(rs),
+                "final_grasp_duration": round(statistics.median(finals), 2),
+                "final_slip_mm": round(statistics.median(slips), 2) if slips else None,
+                "slip_per_trial": per_trial,
+                "final_force": round(force, 2),
+                "force_over_least": round(force / least, 2) if least else None,
+                "learned_lost": [sum(c[1] for c in counts), sum(c[0] for c in counts)],
+                "time_to_25s": _median_or_none(firsts),
+                "reached": sum(not math.isinf(t) for t in firsts),
+            }
+    separated = []
+    for task, by_method in pairs.items():
+        learning = [v for m, v in by_method.items() if m in LEARNING_METHODS]
+        if len(learning) < 2:
+            continue
+        d = [v["final_grasp_duration"] for v in learning]
+        s = [v["final_slip_mm"] for v in learning if v["final_slip_mm"] is not None]
+        if max(d) - min(d) >= 1.0 or (s and max(s) >= SLIP_TIE_FLOOR_MM and max(s) >= 2 * min(s)):
+            separated.append(task)
+    return {"pairs": pairs, "separated": sorted(separated)}
+
+
+def least_holding_forces(path: str = "docs/data/fixed_force_dynamic.json") -> dict:
+    """The fixed-force analysis's least holding force per pair (N; None: none up to 15 N)."""
+    if not os.path.exists(path):
+        return {}
+    rec = json.loads(open(path).read())
+    return {p["name"]: p["least_hold_force"] for p in rec.get("result", rec)["pairs"]}
+
+
+def _dynamic(args) -> dict:
+    """``--tier dynamic``: the sweep over the dynamic tier, then its per-pair summary."""
+    tasks = DYN_TASKS[:3] if args.quick else DYN_TASKS
+    methods = "energy_tactile,fixed_force_14n" if args.quick else DYN_METHODS
+    seeds = "0" if args.quick else DYN_SEEDS
+    trials = 4 if args.quick else 10
+    out = args.out if args.out != DEFAULT_OUT else DYN_OUT
+    start = time.time()
+    if not args.summarize_only:
+        # seed first: Hydra's sweep varies the first override slowest (whole seeds in turn)
+        cmd = [sys.executable, "-m", "torchrl_energy.cli", "sweep", f"seed={seeds}",
+               f"task={','.join(tasks)}", f"method={methods}",
+               f"loop.trials={trials}", "loop.success_trials=0", f"out_dir={out}",
+               "log.rerun=false", "log.progress=false", "log.plot_every_s=1e9",
+               f"hydra.launcher.n_jobs={args.jobs}"]  # fmt: skip
+        print(" ".join(cmd[2:]), flush=True)
+        subprocess.run(cmd, check=True, env=dict(os.environ, MUJOCO_GL="disable"))
+    runs = load_tier_runs(out, tasks, methods.split(","), seeds.split(","))
+    summary = dynamic_summary(runs, least_holding_forces())
+    done = sum(len(rs) for by in runs.values() for rs in by.values())
+    summary.update(
+        runs=done,
+        planned=len(tasks) * len(methods.split(",")) * len(seeds.split(",")),
+        wall_s=round(time.time() - start, 1),
+    )
+    print(json.dumps(summary))
+    return summary
+
+
+DEFAULT_OUT = "benchmarks/out/comparison"
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true")
     p.add_argument("--summarize-only", action="store_true")
-    p.add_argument("--out", default="benchmarks/out/comparison")
+    p.add_argument("--out", default=DEFAULT_OUT, help=f"default: {DEFAULT_OUT} ({DYN_OUT})")
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--tier", choices=("default", "dynamic"), default="default")
     args = p.parse_args(argv)
+    if args.tier == "dynamic":
+        return _dynamic(args)
     seeds = "0" if args.quick else "0,1,2"
     trials = 6 if args.quick else 10
     start = time.time()
