@@ -185,6 +185,8 @@ def _dynamic(args) -> dict:
     seeds = "0" if args.quick else DYN_SEEDS
     trials = 4 if args.quick else 10
     out = args.out if args.out != DEFAULT_OUT else DYN_OUT
+    if args.quick:  # a shorter budget never shares a directory with whole runs (skipped as done)
+        out += "_quick"
     start = time.time()
     if not args.summarize_only:
         # seed first: Hydra's sweep varies the first override slowest (whole seeds in turn)
@@ -222,6 +224,8 @@ def main(argv: list[str] | None = None) -> dict:
         return _dynamic(args)
     seeds = "0" if args.quick else "0,1,2"
     trials = 6 if args.quick else 10
+    if args.quick:  # a shorter budget never shares a directory with whole runs (skipped as done)
+        args.out += "_quick"
     start = time.time()
     if not args.summarize_only:
         cmd = [sys.executable, "-m", "torchrl_energy.cli", "sweep",

@@ -11,8 +11,8 @@ finished runs, so a rerun resumes them) and keeps its last output line, the JSON
 ``benchmarks/out/<name>.result.json`` (and ``fixed_force.py --tier dynamic`` / ``--tier creep``,
 which write ``benchmarks/out/fixed_force_{dynamic,creep}.json``). ``--collect`` copies those,
 with the command and the machine, to ``docs/data/`` (``bench/`` for the first) and gathers the
-metrics of every study and comparison run (``benchmarks/out/study``, ``benchmarks/out/comparison``)
-into ``docs/data/*_runs.json``: the
+metrics of every study, comparison and ablation run (``benchmarks/out/study``, ``comparison``,
+``dynamic_comparison``, ``ablations``) into ``docs/data/*_runs.json``: the
 published evidence, small enough to commit. Rendering rewrites the blocks between
 ``<!-- BEGIN generated:KEY -->`` and ``<!-- END generated:KEY -->`` in RESULTS.md (the prose
 around them is written by hand) and the figures ``docs/study*.png``. The last output line is one
@@ -37,6 +37,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
+import ablations  # noqa: E402
 import before_after  # noqa: E402
 import comparison  # noqa: E402
 import study  # noqa: E402
@@ -56,12 +57,16 @@ BENCHMARKS = {
     "hardware_loop": ([], ["--quick"]),
     "study": (["--seeds", "20"], ["--quick"]),
     "comparison": ([], ["--quick"]),
+    "dynamic_comparison": (["--tier", "dynamic"], ["--tier", "dynamic", "--quick"]),
+    "ablations": ([], ["--quick"]),
     "before_after": ([], ["--quick"]),
     "profile_run": (
         ["--before", before_after.BEFORE],
         ["--quick", "--before", before_after.BEFORE],
     ),
 }
+
+SCRIPTS = {"dynamic_comparison": "comparison"}  # benchmark -> its script, where they differ
 
 
 def machine() -> str:
@@ -78,15 +83,16 @@ def rerun(quick: bool, out: Path, only: list[str] | None = None) -> None:
         if only and name not in only:
             continue
         args = fast if quick else full
-        cmd = [sys.executable, f"benchmarks/{name}.py", *args]
+        script = SCRIPTS.get(name, name)
+        cmd = [sys.executable, f"benchmarks/{script}.py", *args]
         print(f"[results] {' '.join(cmd[1:])}", flush=True)
         proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True,
                               env=dict(os.environ, MUJOCO_GL="disable"))  # fmt: skip
         lines = [ln for ln in proc.stdout.splitlines() if ln.startswith("{")]
         if proc.returncode != 0 or not lines:
             print(proc.stdout[-2000:], proc.stderr[-2000:], file=sys.stderr)
-            raise SystemExit(f"[results] benchmarks/{name}.py failed (exit {proc.returncode})")
-        record = {"command": f"python benchmarks/{name}.py {' '.join(args)}".strip(),
+            raise SystemExit(f"[results] benchmarks/{script}.py failed (exit {proc.returncode})")
+        record = {"command": f"python benchmarks/{script}.py {' '.join(args)}".strip(),
                   "date": datetime.date.today().isoformat(), "machine": machine(),
                   "result": json.loads(lines[-1])}  # fmt: skip
         (out / f"{name}.result.json").write_text(json.dumps(record, indent=1))
@@ -136,7 +142,55 @@ def collect(out: Path, data: Path) -> dict:
         (data / "comparison_runs.json").write_text(json.dumps({"runs": comp}))
         found["comparison_runs"] = sum(len(r) for m in comp.values() for r in m.values())
     found.update(collect_dynamic(out, data))
+    found.update(collect_dynamic_comparison(out, data))
+    found.update(collect_ablations(out, data))
     return found
+
+
+def collect_ablations(out: Path, data: Path) -> dict:
+    """The ablation runs -> ``docs/data/ablation_runs.json``: ``{tier: {variant: {task: [runs]}}}``
+    (the dynamic tier's ``full`` variant from the method comparison's runs)."""
+    seeds = ablations.SEEDS.split(",")
+    found = ablations.load(str(out / "ablations"), ablations.TIERS, ablations.VARIANTS, seeds)
+    if not found:
+        return {}
+    runs = {tier: {v: {t: [_trim(r) for r in rs] for t, rs in by.items()}
+                   for v, by in variants.items()} for tier, variants in found.items()}  # fmt: skip
+    plan = {"tiers": {k: list(v) for k, v in ablations.TIERS.items()},
+            "variants": ablations.VARIANTS, "seeds": seeds, "trials": 10,
+            "command": "python benchmarks/ablations.py"}  # fmt: skip
+    (data / "ablation_runs.json").write_text(json.dumps(
+        {"runs": runs, "plan": plan, "date": datetime.date.today().isoformat(),
+         "machine": machine()}))  # fmt: skip
+    return {"ablation_runs": sum(len(r) for v in runs.values() for m in v.values()
+                                 for r in m.values())}  # fmt: skip
+
+
+def collect_dynamic_comparison(out: Path, data: Path) -> dict:
+    """The dynamic tier's comparison runs -> ``docs/data/dynamic_comparison_runs.json`` (the layout
+    of ``comparison_runs.json``, plus the sweep's plan: what a partial sweep still lacks)."""
+    src = out / "dynamic_comparison"
+    if not src.is_dir():
+        return {}
+    methods = comparison.DYN_METHODS.split(",")
+    seeds = comparison.DYN_SEEDS.split(",")
+    runs = comparison.load_tier_runs(str(src), comparison.DYN_TASKS, methods, seeds)
+    if not runs:
+        return {}
+    trimmed = {m: {t: [_trim(r) for r in rs] for t, rs in by.items()} for m, by in runs.items()}
+    plan = {"tasks": list(comparison.DYN_TASKS), "methods": methods, "seeds": seeds,
+            "trials": 10, "command": "python benchmarks/comparison.py --tier dynamic"}  # fmt: skip
+    (data / "dynamic_comparison_runs.json").write_text(
+        json.dumps(
+            {
+                "runs": trimmed,
+                "plan": plan,
+                "date": datetime.date.today().isoformat(),
+                "machine": machine(),
+            }
+        )  # fmt: skip
+    )
+    return {"dynamic_comparison_runs": sum(len(r) for m in trimmed.values() for r in m.values())}
 
 
 # --- stage 3: render ---
@@ -257,6 +311,130 @@ def render_comparison(data: Path) -> str:
             f"- Learned trials that lost the object, all motions and seeds: {'; '.join(lost)}."
         )
     return "\n".join(lines)
+
+
+DYN_LABELS = {"energy_tactile": "E-Tactile", "interaction_observed": "I-Observed",
+              "energy_observed": "E-Observed", "object_observed": "O-Observed",
+              "feedback_ctrl_k20": "Feedback K20", "fixed_force_14n": "Fixed 14 N"}  # fmt: skip
+
+
+def render_dynamic_comparison(data: Path) -> str:
+    """The dynamic tier's comparison: per pair and method, from dynamic_comparison_runs.json."""
+    rec = json.loads((data / "dynamic_comparison_runs.json").read_text())
+    runs, plan = rec["runs"], rec["plan"]
+    ff = data / "fixed_force_dynamic.json"
+    least = comparison.least_holding_forces(str(ff)) if ff.exists() else {}
+    summ = comparison.dynamic_summary(runs, least)
+    pairs = summ["pairs"]
+    methods = [m for m in plan["methods"] if m in runs]
+    learning = [m for m in methods if m in LEARNING_METHODS]
+    tasks = [t for t in plan["tasks"] if t in pairs]
+    n_runs = sum(len(rs) for by in runs.values() for rs in by.values())
+    planned = len(plan["tasks"]) * len(plan["methods"]) * len(plan["seeds"])
+    seeds_done = min(v["seeds"] for t in tasks for v in pairs[t].values()) if tasks else 0
+
+    def cell(t, m, fn):
+        v = pairs[t].get(m)
+        return fn(v) if v else "-"
+
+    head = "| pair | least hold (N) | " + " | ".join(DYN_LABELS.get(m, m) for m in methods) + " |"
+    lines = [f"`{plan['command']}` ({rec['machine']}, {rec['date']}): {n_runs} of {planned} runs "
+             f"({len(plan['tasks'])} pairs x {len(plan['methods'])} methods x "
+             f"{len(plan['seeds'])} seeds, {plan['trials']} trials each); every pair and method "
+             f"has >= {seeds_done} seed(s)" + ("." if n_runs == planned else
+             " (the sweep resumes where it stopped: rerun the command)."), "",
+             "Final grasp duration (s) / final F* over the pair's least holding force (median over "
+             "seeds; final = mean of trials 8-10):", "", head,
+             "|---|---|" + "---|" * len(methods)]  # fmt: skip
+    for t in tasks:
+        cells = [cell(t, m, lambda v: f"{v['final_grasp_duration']:.1f} / "
+                      + (f"{v['force_over_least']:.2f}x" if v["force_over_least"] else
+                         f"{v['final_force']:.1f} N")) for m in methods]  # fmt: skip
+        lines.append(f"| {t} | {least.get(t, '-')} | " + " | ".join(cells) + " |")
+    head2 = "| pair | " + " | ".join(DYN_LABELS.get(m, m) for m in learning) + " |"
+    lines += ["", "Learning methods: final slip (mm, privileged: the largest displacement of the "
+              "object in the hand per trial, mean of trials 8-10) / learned trials lost (all "
+              "seeds) / interaction time to the first 25 s grasp (s, median; - never):", "",
+              head2, "|---|" + "---|" * len(learning)]  # fmt: skip
+    for t in tasks:
+        cells = [cell(t, m, lambda v: f"{_num(v['final_slip_mm'])} / "
+                      f"{v['learned_lost'][0]} of {v['learned_lost'][1]} / "
+                      f"{_num(v['time_to_25s'])}") for m in learning]  # fmt: skip
+        lines.append(f"| {t} | " + " | ".join(cells) + " |")
+    sep = summ["separated"]
+    lines += ["", f"- Pairs on which the learning methods do not all tie (one ends >= 1 s shorter, "
+              f"or one slips >= 2x another with >= {comparison.SLIP_TIE_FLOOR_MM:g} mm): "
+              f"{len(sep)} of {len(tasks)} ({', '.join(sep) or 'none'}; target >= 3)."]  # fmt: skip
+    ours, upper = "energy_tactile", "interaction_observed"
+    within = [t for t in tasks if ours in pairs[t] and upper in pairs[t]
+              and pairs[t][ours]["final_grasp_duration"]
+              >= 0.9 * pairs[t][upper]["final_grasp_duration"]]  # fmt: skip
+    lines.append(f"- Energy-Tactile within 10% of Interaction-Observed's final duration: "
+                 f"{len(within)} of {len(tasks)} pairs.")  # fmt: skip
+    for other in ("feedback_ctrl_k20", "object_observed", "fixed_force_14n"):
+        both = [t for t in tasks if ours in pairs[t] and other in pairs[t]]
+        if not both:
+            continue
+        longer = [t for t in both if pairs[t][ours]["final_grasp_duration"]
+                  > pairs[t][other]["final_grasp_duration"] + 1e-6]  # fmt: skip
+        shorter = [t for t in both if pairs[t][ours]["final_grasp_duration"]
+                   < pairs[t][other]["final_grasp_duration"] - 1e-6]  # fmt: skip
+        less = [t for t in both if pairs[t][ours]["final_force"] < pairs[t][other]["final_force"]]
+        lines.append(f"- Energy-Tactile against {DYN_LABELS[other]}: longer final grasp on "
+                     f"{len(longer)}, shorter on {len(shorter)}, less force on {len(less)} of "
+                     f"{len(both)} pairs.")  # fmt: skip
+    lost = []
+    for m in learning:
+        n = sum(pairs[t][m]["learned_lost"][0] for t in tasks if m in pairs[t])
+        d = sum(pairs[t][m]["learned_lost"][1] for t in tasks if m in pairs[t])
+        lost.append(f"{DYN_LABELS[m]} {n} of {d}")
+    lines.append(f"- Learned trials that lost the object, all pairs and seeds: {'; '.join(lost)}.")
+    return "\n".join(lines)
+
+
+def render_ablations(data: Path) -> str:
+    """Per tier and variant: pairs held, lost learned trials, force; per dynamic pair the cells."""
+    rec = json.loads((data / "ablation_runs.json").read_text())
+    runs, plan = rec["runs"], rec["plan"]
+    ff = data / "fixed_force_dynamic.json"
+    least = comparison.least_holding_forces(str(ff)) if ff.exists() else {}
+    summ = ablations.summary(runs, least)
+    lines = [f"`{plan['command']}` ({rec['machine']}, {rec['date']}); seeds "
+             f"{', '.join(plan['seeds'])}, {plan['trials']} trials each.", ""]  # fmt: skip
+    for tier, res in summ.items():
+        variants = [v for v in plan["variants"] if v in runs[tier]]
+        per, tot = res["pairs"], res["totals"]
+        tasks = [t for t in plan["tiers"][tier] if t in per]
+        planned = len(plan["tiers"][tier]) * len(plan["seeds"])
+        lines += [f"**{tier} tier** ({len(plan['tiers'][tier])} pairs):", "",
+                  "| variant | runs | pairs held 25 s (median final) | learned trials lost | "
+                  "median final F* over pairs (N) | median F* / least hold |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
+        for v in variants:
+            cells = [per[t][v] for t in tasks if v in per[t]]
+            forces = [c["final_force"] for c in cells]
+            ratios = [c["force_over_least"] for c in cells if c["force_over_least"]]
+            t = tot[v]
+            lines.append(
+                f"| {v} | {t['runs']} of {planned} | {t['pairs_held']} of {t['pairs']} | "
+                f"{t['learned_lost'][0]} of {t['learned_lost'][1]} | "
+                f"{statistics.median(forces):.1f} | "
+                + (f"{statistics.median(ratios):.2f}x |" if ratios else "- |")
+            )
+        lines += ["", "| pair | " + " | ".join(variants) + " |",
+                  "|---|" + "---|" * len(variants)]  # fmt: skip
+        for t in tasks:
+            cells = [f"{per[t][v]['final_grasp_duration']:.1f} s / {per[t][v]['final_force']:.1f} N"
+                     if v in per[t] else "-" for v in variants]  # fmt: skip
+            lines.append(f"| {t} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines.append("Cells: final grasp duration / final F* (means of trials 8-10, medians over "
+                 "seeds).")  # fmt: skip
+    return "\n".join(lines)
+
+
+def _num(x) -> str:
+    return "-" if x is None else f"{x:.1f}"
 
 
 HEADLINES = {
@@ -632,10 +810,14 @@ def render(data: Path, results: Path) -> list[str]:
         "comparison": lambda: render_comparison(data),
         "fixed_force_dynamic": lambda: render_fixed_force_dynamic(data, results.parent),
         "fixed_force_creep": lambda: render_fixed_force_creep(data),
+        "dynamic_comparison": lambda: render_dynamic_comparison(data),
+        "ablations": lambda: render_ablations(data),
     }
     needs = {"study": "study_runs.json", "comparison": "comparison_runs.json",
              "fixed_force_dynamic": "fixed_force_dynamic.json",
-             "fixed_force_creep": "fixed_force_creep.json"}  # fmt: skip
+             "fixed_force_creep": "fixed_force_creep.json",
+             "dynamic_comparison": "dynamic_comparison_runs.json",
+             "ablations": "ablation_runs.json"}  # fmt: skip
     needs.update({k: f"bench/{k}.json" for k in ("sim_speed", "mass_estimate", "model",
                                                   "planner", "learning")})  # fmt: skip
     needs["speed"] = "bench/before_after.json"

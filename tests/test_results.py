@@ -125,3 +125,87 @@ def test_committed_results_match_the_committed_data(tmp_path):
     assert doc.read_text() == (ROOT / "docs" / "RESULTS.md").read_text(), (
         "docs/RESULTS.md is out of date with docs/data: run python benchmarks/results.py"
     )
+
+
+def test_dynamic_comparison_summary_and_table(tmp_path):
+    """Per pair and method: medians over seeds of the last 3 trials, the force over the pair's
+    least holding force, lost learned trials, and which pairs separate the learning methods."""
+    results = load("results")
+    comparison = load("comparison")
+    out = tmp_path / "out"
+    src = out / "dynamic_comparison"
+
+    def slip_row(k, duration, force, slip, policy="learned"):
+        return {**row(k, 25.0 * (k + 1), duration, force, policy=policy), "max_slip_mm": slip}
+
+    # dyn_zlift_900g (least hold 5.5 N): both learning methods hold, E-Tactile slips 4x more
+    # dyn_xzcircle_900g (least hold 8.5 N): both hold, same slip: a tie
+    for seed, force in enumerate((11.0, 13.0, 12.0)):  # median final force 12 -> 12/5.5 = 2.18x
+        write_run(src, "dyn_zlift_900g", "energy_tactile", seed,
+                  [slip_row(0, 2.0, 7.0, 10.0, "random")]
+                  + [slip_row(k, 25.0, force, 4.0) for k in range(1, 4)])  # fmt: skip
+        write_run(src, "dyn_zlift_900g", "interaction_observed", seed,
+                  [slip_row(0, 2.0, 7.0, 10.0, "random"), slip_row(1, 3.0, 6.0, 10.0)]
+                  + [slip_row(k, 25.0, 9.0, 1.0) for k in range(2, 5)])  # fmt: skip
+        for method in ("energy_tactile", "interaction_observed"):
+            write_run(src, "dyn_xzcircle_900g", method, seed,
+                      [slip_row(k, 25.0, 10.0, 3.0) for k in range(3)])  # fmt: skip
+    # an unfinished run (no "done") is left out
+    write_run(src, "dyn_zlift_900g", "energy_tactile", 3, [slip_row(0, 1.0, 1.0, 1.0)])
+    for d in src.iterdir():
+        if not d.name.endswith("seed3"):
+            (d / "done").write_text("finished\n")
+    methods = comparison.DYN_METHODS.split(",")
+    runs = comparison.load_tier_runs(str(src), comparison.DYN_TASKS, methods, list("0123"))
+    least = {"dyn_zlift_900g": 5.5, "dyn_xzcircle_900g": 8.5}
+    summ = comparison.dynamic_summary(runs, least)
+    et = summ["pairs"]["dyn_zlift_900g"]["energy_tactile"]
+    assert et["seeds"] == 3 and et["final_grasp_duration"] == 25.0
+    assert et["final_force"] == 12.0 and et["force_over_least"] == round(12.0 / 5.5, 2)
+    assert et["final_slip_mm"] == 4.0 and et["slip_per_trial"] == [10.0, 4.0, 4.0, 4.0]
+    assert et["learned_lost"] == [0, 9] and et["time_to_25s"] == 50.0 and et["reached"] == 3
+    io = summ["pairs"]["dyn_zlift_900g"]["interaction_observed"]
+    assert io["learned_lost"] == [3, 12] and io["time_to_25s"] == 75.0
+    assert summ["separated"] == ["dyn_zlift_900g"]  # 4 mm >= 2 x 1 mm; xz-circle ties
+    data = tmp_path / "data"
+    data.mkdir()
+    assert results.collect_dynamic_comparison(out, data) == {"dynamic_comparison_runs": 12}
+    doc = tmp_path / "RESULTS.md"
+    doc.write_text("<!-- BEGIN generated:dynamic_comparison -->\n"
+                   "<!-- END generated:dynamic_comparison -->\n")  # fmt: skip
+    text = results.render_dynamic_comparison(data)
+    assert "12 of 510 runs" in text and "(the sweep resumes" in text
+    assert "| dyn_zlift_900g | - | 25.0 / 12.0 N | 25.0 / 9.0 N |" in text  # no least-hold file
+    assert "| dyn_zlift_900g | 4.0 / 0 of 9 / 50.0 | 1.0 / 3 of 12 / 75.0 |" in text
+    assert "do not all tie" in text and "1 of 2 (dyn_zlift_900g; target >= 3)" in text
+
+
+def test_ablation_runs_summary_and_table(tmp_path):
+    """Variants' runs from their own directories (the dynamic tier's ``full`` from the method
+    comparison's), totals per variant and the rendered tables."""
+    results = load("results")
+    out = tmp_path / "out"
+    held = [row(k, 25.0 * (k + 1), 25.0, 6.0) for k in range(3)]
+    lost = [row(k, 25.0 * (k + 1), d, 3.0) for k, d in enumerate((25.0, 4.0, 2.0))]
+    for seed in range(3):
+        write_run(out / "ablations" / "default", "zlift_900g", "energy_tactile", seed, held)
+        write_run(out / "ablations" / "default", "zlift_900g", "energy_tactile_no_energy", seed,
+                  lost)  # fmt: skip
+        write_run(out / "dynamic_comparison", "dyn_zlift_900g", "energy_tactile", seed, held)
+        write_run(out / "ablations" / "dynamic", "dyn_zlift_900g", "energy_tactile_no_effort",
+                  seed, lost if seed else held)  # fmt: skip
+    for d in out.glob("*/*/*_seed*"):
+        (d / "done").write_text("finished\n")
+    for d in out.glob("dynamic_comparison/*_seed*"):
+        (d / "done").write_text("finished\n")
+    data = tmp_path / "data"
+    data.mkdir()
+    assert results.collect_ablations(out, data) == {"ablation_runs": 12}
+    text = results.render_ablations(data)
+    # default tier: full holds on 1 of 1 pair, no_energy's median final is 10.3 s, 2 x 3 lost
+    assert "| full | 3 of 9 | 1 of 1 | 0 of 9 | 6.0 | - |" in text
+    assert "| no_energy | 3 of 9 | 0 of 1 | 6 of 9 | 3.0 | - |" in text
+    assert "| zlift_900g | 25.0 s / 6.0 N | 10.3 s / 3.0 N |" in text
+    # dynamic tier: full from the comparison's directory; no_effort lost on 2 of 3 seeds
+    assert "| full | 3 of 51 | 1 of 1 | 0 of 9 | 6.0 | - |" in text
+    assert "| no_effort | 3 of 51 | 0 of 1 | 4 of 9 | 3.0 | - |" in text
