@@ -170,6 +170,58 @@ def dynamic_summary(runs: dict, least_hold: dict[str, float | None]) -> dict:
     return {"pairs": pairs, "separated": sorted(separated)}
 
 
+def plot_dynamic(runs: dict, least_hold: dict, path: str, tasks=DYN_TASKS) -> None:
+    """One panel per pair: F* of each trial (median over seeds) per method, the pair's least
+    holding force (dashed), and a cross where a learned trial of some seed lost the object."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = [t for t in tasks if any(t in by for by in runs.values())]
+    if not tasks:
+        return
+    cols = 5
+    rows_n = math.ceil(len(tasks) / cols)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(3.2 * cols, 2.6 * rows_n), sharex=True,
+                             squeeze=False)  # fmt: skip
+    colours = dict(zip(DYN_METHODS.split(","), plt.rcParams["axes.prop_cycle"].by_key()["color"],
+                       strict=False))  # fmt: skip
+    for ax, task in zip(axes.flat, tasks, strict=False):
+        for method, by_task in runs.items():
+            if task not in by_task:
+                continue
+            rs = by_task[task]
+            n = max(len(r) for r in rs)
+            med = [statistics.median(r[k]["mean_force"] for r in rs if len(r) > k)
+                   for k in range(n)]  # fmt: skip
+            ax.plot(range(1, n + 1), med, marker=".", lw=1.2, color=colours.get(method),
+                    label=method)  # fmt: skip
+            lost = [(k + 1, r[k]["mean_force"]) for r in rs for k in range(len(r))
+                    if r[k].get("policy") == "learned"
+                    and r[k]["grasp_duration"] < TARGET - 1e-6]  # fmt: skip
+            if lost and method in LEARNING_METHODS:
+                ax.plot(*zip(*lost, strict=True), "x", ms=5, color=colours.get(method))
+        if least_hold.get(task):
+            ax.axhline(least_hold[task], color="k", ls="--", lw=0.8)
+        ax.set_title(task.removeprefix("dyn_"), fontsize=9)
+        ax.set_ylim(0, 15.5)
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[len(tasks) :]:
+        ax.axis("off")
+    for ax in axes[:, 0]:
+        ax.set_ylabel("F* (N)")
+    for ax in axes[-1]:
+        ax.set_xlabel("trial")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower right", fontsize=8, ncol=2)
+    fig.suptitle("Dynamic tier: grasp force per trial (median over seeds); x: a learned trial "
+                 "that lost the object; dashed: the least force that holds 25 s")  # fmt: skip
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
 def least_holding_forces(path: str = "docs/data/fixed_force_dynamic.json") -> dict:
     """The fixed-force analysis's least holding force per pair (N; None: none up to 15 N)."""
     if not os.path.exists(path):

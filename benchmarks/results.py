@@ -318,12 +318,15 @@ DYN_LABELS = {"energy_tactile": "E-Tactile", "interaction_observed": "I-Observed
               "feedback_ctrl_k20": "Feedback K20", "fixed_force_14n": "Fixed 14 N"}  # fmt: skip
 
 
-def render_dynamic_comparison(data: Path) -> str:
-    """The dynamic tier's comparison: per pair and method, from dynamic_comparison_runs.json."""
+def render_dynamic_comparison(data: Path, docs: Path | None = None) -> str:
+    """The dynamic tier's comparison: per pair and method, from dynamic_comparison_runs.json
+    (and ``docs/dynamic_comparison.png``, its forces per trial, when ``docs`` is given)."""
     rec = json.loads((data / "dynamic_comparison_runs.json").read_text())
     runs, plan = rec["runs"], rec["plan"]
     ff = data / "fixed_force_dynamic.json"
     least = comparison.least_holding_forces(str(ff)) if ff.exists() else {}
+    if docs is not None:
+        comparison.plot_dynamic(runs, least, str(docs / "dynamic_comparison.png"), plan["tasks"])
     summ = comparison.dynamic_summary(runs, least)
     pairs = summ["pairs"]
     methods = [m for m in plan["methods"] if m in runs]
@@ -331,18 +334,22 @@ def render_dynamic_comparison(data: Path) -> str:
     tasks = [t for t in plan["tasks"] if t in pairs]
     n_runs = sum(len(rs) for by in runs.values() for rs in by.values())
     planned = len(plan["tasks"]) * len(plan["methods"]) * len(plan["seeds"])
-    seeds_done = min(v["seeds"] for t in tasks for v in pairs[t].values()) if tasks else 0
+    full = [t for t in plan["tasks"] if t in pairs and len(pairs[t]) == len(plan["methods"])]
+    seeds_done = min((v["seeds"] for t in full for v in pairs[t].values()), default=0)
+    missing = [t for t in plan["tasks"] if t not in full]
 
     def cell(t, m, fn):
         v = pairs[t].get(m)
         return fn(v) if v else "-"
 
     head = "| pair | least hold (N) | " + " | ".join(DYN_LABELS.get(m, m) for m in methods) + " |"
+    status = (f"{len(full)} pairs have every method on >= {seeds_done} seed(s)"
+              + (f"; not complete yet: {', '.join(missing)}" if missing else "")
+              + ("." if n_runs == planned else
+                 " (the sweep goes on where it stopped: rerun the command)."))  # fmt: skip
     lines = [f"`{plan['command']}` ({rec['machine']}, {rec['date']}): {n_runs} of {planned} runs "
              f"({len(plan['tasks'])} pairs x {len(plan['methods'])} methods x "
-             f"{len(plan['seeds'])} seeds, {plan['trials']} trials each); every pair and method "
-             f"has >= {seeds_done} seed(s)" + ("." if n_runs == planned else
-             " (the sweep resumes where it stopped: rerun the command)."), "",
+             f"{len(plan['seeds'])} seeds, {plan['trials']} trials each); {status}", "",
              "Final grasp duration (s) / final F* over the pair's least holding force (median over "
              "seeds; final = mean of trials 8-10):", "", head,
              "|---|---|" + "---|" * len(methods)]  # fmt: skip
@@ -389,6 +396,8 @@ def render_dynamic_comparison(data: Path) -> str:
         d = sum(pairs[t][m]["learned_lost"][1] for t in tasks if m in pairs[t])
         lost.append(f"{DYN_LABELS[m]} {n} of {d}")
     lines.append(f"- Learned trials that lost the object, all pairs and seeds: {'; '.join(lost)}.")
+    if docs is not None:
+        lines += ["", "![dynamic tier, method comparison](dynamic_comparison.png)"]
     return "\n".join(lines)
 
 
@@ -810,7 +819,7 @@ def render(data: Path, results: Path) -> list[str]:
         "comparison": lambda: render_comparison(data),
         "fixed_force_dynamic": lambda: render_fixed_force_dynamic(data, results.parent),
         "fixed_force_creep": lambda: render_fixed_force_creep(data),
-        "dynamic_comparison": lambda: render_dynamic_comparison(data),
+        "dynamic_comparison": lambda: render_dynamic_comparison(data, results.parent),
         "ablations": lambda: render_ablations(data),
     }
     needs = {"study": "study_runs.json", "comparison": "comparison_runs.json",

@@ -174,7 +174,8 @@ def test_dynamic_comparison_summary_and_table(tmp_path):
     doc.write_text("<!-- BEGIN generated:dynamic_comparison -->\n"
                    "<!-- END generated:dynamic_comparison -->\n")  # fmt: skip
     text = results.render_dynamic_comparison(data)
-    assert "12 of 510 runs" in text and "(the sweep resumes" in text
+    assert "12 of 510 runs" in text and "(the sweep goes on where it stopped" in text
+    assert "2 pairs have every method" not in text and "0 pairs have every method" in text
     assert "| dyn_zlift_900g | - | 25.0 / 12.0 N | 25.0 / 9.0 N |" in text  # no least-hold file
     assert "| dyn_zlift_900g | 4.0 / 0 of 9 / 50.0 | 1.0 / 3 of 12 / 75.0 |" in text
     assert "do not all tie" in text and "1 of 2 (dyn_zlift_900g; target >= 3)" in text
