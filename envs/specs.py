@@ -1,8 +1,9 @@
 """What every grasp env emits: the TorchRL specs and done flags the sim and hardware envs share.
 
 Keys and shapes (``docs/ARCHITECTURE.md``): ``("tactile", force | position)`` [W, F, 3],
-``("tactile", contact)`` [W, F], ``("tactile", time)`` [W], ``("proprio", qpos)`` [J],
-``("privileged", k)`` for :data:`PRIVILEGED_SHAPES` and ``grasp_duration`` [1]; action u [7].
+``("tactile", contact)`` [W, F], ``("tactile", time)`` [W], and with taxel sensors
+``("tactile", slip_velocity)`` [W, F, 3]; ``("proprio", qpos)`` [J], ``("privileged", k)`` for
+:data:`PRIVILEGED_SHAPES` and ``grasp_duration`` [1]; action u [7].
 """
 
 from __future__ import annotations
@@ -34,11 +35,14 @@ def grasp_env_specs(
     max_grasp_force: float,
     dtype: torch.dtype,
     privileged: tuple[str, ...] | None = None,
+    slip: bool = False,
 ) -> dict:
     """``action_spec``, ``observation_spec``, ``reward_spec`` and ``done_spec`` of a grasp env.
 
     ``privileged``: the ground-truth keys the env emits (default: all of
     :data:`PRIVILEGED_SHAPES`), each with ``grasp_duration``; empty: no ``"privileged"`` entry.
+    ``slip``: the env's fingertip sensors are taxel arrays that measure the slip velocity,
+    ``("tactile", "slip_velocity")`` [W, F, 3] (m/s, world); off, the key is absent.
     """
     w, f, dt = window, fingers, dtype
 
@@ -59,15 +63,18 @@ def grasp_env_specs(
     def flag():
         return Binary(n=1, shape=(1,), dtype=torch.bool)
 
+    tactile = {
+        "force": real(w, f, 3),
+        "position": real(w, f, 3),
+        "contact": Binary(n=f, shape=(w, f), dtype=torch.bool),
+        "time": real(w),
+    }
+    if slip:
+        tactile["slip_velocity"] = real(w, f, 3)
     return {
         "action_spec": Bounded(low=lo, high=hi, shape=(7,), dtype=dt),
         "observation_spec": Composite(
-            tactile=Composite(
-                force=real(w, f, 3),
-                position=real(w, f, 3),
-                contact=Binary(n=f, shape=(w, f), dtype=torch.bool),
-                time=real(w),
-            ),
+            tactile=Composite(**tactile),
             proprio=Composite(qpos=real(joints)),
             **({"privileged": Composite(**truth)} if truth else {}),
         ),

@@ -9,6 +9,9 @@ units: ``docs/ARCHITECTURE.md``):
 * ``("tactile", "force")`` [W, F, 3]: force ON the object by each fingertip, world, N
 * ``("tactile", "position")`` [W, F, 3]: contact point = fingertip FK + location on the pad, m
 * ``("tactile", "contact")`` [W, F] bool; ``("tactile", "time")`` [W]: s since grasp acquisition
+* with ``taxels`` (fingertip taxel arrays, ``envs.shadow_hand.taxels``): the three keys above
+  from the arrays, and ``("tactile", "slip_velocity")`` [W, F, 3]: the sliding velocity of the
+  object's surface relative to each pad (the taxels' normal-force-weighted mean), world, m/s
 * ``("proprio", "qpos")`` [22]: hand joint positions, rad
 * ``("privileged", k)``: ``object_position`` [3] m, ``object_orientation`` [4] (w, x, y, z),
   ``object_linear_velocity`` [3] m/s and ``object_angular_velocity`` [3] rad/s (world),
@@ -30,6 +33,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections.abc import Mapping
 
 import mujoco
 import numpy as np
@@ -41,10 +45,11 @@ from envs.shadow_hand.controller import ControllerConfig
 from envs.shadow_hand.scene import SceneConfig
 from envs.shadow_hand.sensors import TactileSensorConfig, TactileSensorModel
 from envs.shadow_hand.task import TaskConfig, make_environment
+from envs.shadow_hand.taxels import TaxelConfig
 from envs.specs import done_flags, grasp_env_specs
 from torchrl_energy.motion import NominalMotion
 
-__all__ = ["ShadowHandGraspEnv", "make_env", "quat_rotate"]
+__all__ = ["ShadowHandGraspEnv", "make_env", "quat_rotate", "taxel_config"]
 
 # action bounds: |v| <= 0.5 m/s, |omega| <= 3 rad/s per axis; 0 <= F* <= controller max
 MAX_LINEAR_VELOCITY = 0.5
@@ -80,6 +85,9 @@ class ShadowHandGraspEnv(EnvBase):
             given; see ``SceneConfig``).
         motion: the trial's nominal motion, a ``NominalMotion`` or one of its kinds.
         sensor: fingertip sensor model (ideal by default).
+        taxels: fingertip taxel arrays (``True`` for the default ``TaxelConfig``): the tactile
+            keys come from them and ``("tactile", "slip_velocity")`` joins them; ``None`` /
+            ``False``: MuJoCo's contact sensors alone. The physics is the same either way.
         seed: seeds the reset jitter and the sensor noise.
         scene, task, controller: full configurations (defaults otherwise).
         dtype: float dtype of the observations and the action.
@@ -103,6 +111,7 @@ class ShadowHandGraspEnv(EnvBase):
         device: str | torch.device = "cpu",
         shape: str | None = None,
         com_offset: tuple[float, float, float] | None = None,
+        taxels: TaxelConfig | bool | None = None,
     ):
         super().__init__(device=device, batch_size=torch.Size([]))
         obj = {"mass": mass, "size": size, "friction": friction, "shape": shape,
@@ -117,9 +126,17 @@ class ShadowHandGraspEnv(EnvBase):
         self.sensor_cfg = sensor or TactileSensorConfig()
         self.motion = motion if isinstance(motion, NominalMotion) else NominalMotion(motion)
         self.dtype = dtype
-        self._dm = make_environment(self.scene, self.task_cfg, controller)
+        if taxels is True:
+            taxels = TaxelConfig()
+        self.taxel_cfg: TaxelConfig | None = taxels or None
+        self._dm = make_environment(self.scene, self.task_cfg, controller, taxels=self.taxel_cfg)
         self._task = self._dm.task
-        self._sensor = TactileSensorModel(self.sensor_cfg, self._task.targets.pad_local)
+        grid = self._task.taxels
+        self._sensor = TactileSensorModel(
+            self.sensor_cfg,
+            self._task.targets.pad_local if grid is None else grid.centre,
+            taxels=grid is not None,
+        )
         self._rng = np.random.default_rng(seed)
         self.n_fingers = len(self._task.targets.push)
         self.window = self.task_cfg.samples_per_step
@@ -135,6 +152,7 @@ class ShadowHandGraspEnv(EnvBase):
         specs = grasp_env_specs(
             self.window, self.n_fingers, len(self._dm.physics.index.hand_qpos),
             MAX_LINEAR_VELOCITY, MAX_ANGULAR_VELOCITY, controller.max_grasp_force, self.dtype,
+            slip=self.has_taxels,
         )  # fmt: skip
         for name, spec in specs.items():
             setattr(self, name, spec)
@@ -230,6 +248,18 @@ class ShadowHandGraspEnv(EnvBase):
         seeded generator, as the env's own observations do."""
         return self._sensor.measure(obs, self._rng)
 
+    def read_slip(self, obs: dict[str, np.ndarray], contact: np.ndarray) -> np.ndarray:
+        """The slip velocity the taxel arrays report for a raw observation's window, in each
+        fingertip's own frame [W, F, 3] (m/s), given the measured ``contact`` [W, F] of
+        :meth:`read_sensors` on the same window (call it right after, as the env's own
+        observations do: the noise draws follow those). Envs without taxels raise."""
+        return self._sensor.measure_slip(obs, contact, self._rng)
+
+    @property
+    def has_taxels(self) -> bool:
+        """The fingertips are taxel arrays: the env emits ``("tactile", "slip_velocity")``."""
+        return self.taxel_cfg is not None
+
     @property
     def finger_shares(self) -> np.ndarray:
         """Each fingertip's normal-force target per N of F* [F] (force closure: thumb 1.5,
@@ -248,6 +278,7 @@ class ShadowHandGraspEnv(EnvBase):
         """The TensorDict of a raw observation, with ``extra`` entries (reward, done flags)
         after its own, in one construction rather than a set / update each."""
         force, position, contact = self._sensor.read(obs, self._rng)
+        slip = self._sensor.read_slip(obs, contact, self._rng) if self.has_taxels else None
         q = obs["object_quaternion"]
         vel = obs["object_velocity"]
         angular_world = quat_rotate(q, vel[3:])  # free-joint angular velocity is body-frame
@@ -260,14 +291,17 @@ class ShadowHandGraspEnv(EnvBase):
                 return torch.from_numpy(np.asarray(x).astype(np_dtype, copy=False))
             return torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
 
+        tactile = {
+            "force": t(force),
+            "position": t(position),
+            "contact": torch.as_tensor(contact, device=self.device),
+            "time": t(obs["tactile_time"]),
+        }
+        if slip is not None:
+            tactile["slip_velocity"] = t(slip)
         return TensorDict(
             {
-                "tactile": {
-                    "force": t(force),
-                    "position": t(position),
-                    "contact": torch.as_tensor(contact, device=self.device),
-                    "time": t(obs["tactile_time"]),
-                },
+                "tactile": tactile,
                 "proprio": {"qpos": t(obs["qpos"])},
                 "privileged": {
                     "object_position": t(obs["object_position"]),
@@ -318,7 +352,9 @@ class ShadowHandGraspEnv(EnvBase):
             f"{type(self).__name__}(shape={self.scene.shape}, mass={self.scene.mass}, "
             f"friction={self.scene.friction}, motion={self.motion.kind}, "
             f"window={self.window}, fingers={self.n_fingers}, "
-            f"sensor={'ideal' if self.sensor_cfg.ideal else self.sensor_cfg})"
+            f"sensor={'ideal' if self.sensor_cfg.ideal else self.sensor_cfg}"
+            + (f", taxels={self.taxel_cfg}" if self.has_taxels else "")
+            + ")"
         )
 
 
@@ -333,12 +369,16 @@ def make_env(
     duration: float | None = None,
     shape: str | None = None,
     com_offset: tuple[float, float, float] | None = None,
+    taxels: TaxelConfig | dict | bool | None = None,
     **kwargs,
 ) -> ShadowHandGraspEnv:
     """Factory for :class:`ShadowHandGraspEnv` (picklable through ``functools.partial`` for
     ``ParallelEnv``). ``sensor`` may be a dict of :class:`TactileSensorConfig` fields;
     ``sensor_rate`` (Hz) and ``duration`` (s) override the task's; ``shape``, ``size``,
-    ``friction`` and ``com_offset`` the scene's object (None: ``SceneConfig``'s default)."""
+    ``friction`` and ``com_offset`` the scene's object (None: ``SceneConfig``'s default);
+    ``taxels`` (recipes: ``env.kwargs.taxels``) true, false or a dict of
+    :class:`~envs.shadow_hand.taxels.TaxelConfig` fields: fingertip taxel arrays."""
+    taxels = taxel_config(taxels)
     if isinstance(sensor, str):
         presets = {"ideal": TactileSensorConfig, "realistic": TactileSensorConfig.realistic}
         if sensor not in presets:
@@ -355,5 +395,28 @@ def make_env(
         raise ValueError(f"mass must be a positive number of kg, got {mass!r}")
     return ShadowHandGraspEnv(
         mass=mass, motion=motion, size=size, friction=friction, sensor=sensor, seed=seed,
-        task=task, shape=shape, com_offset=com_offset, **kwargs,
+        task=task, shape=shape, com_offset=com_offset, taxels=taxels, **kwargs,
     )  # fmt: skip
+
+
+def taxel_config(taxels) -> TaxelConfig | None:
+    """``env.kwargs.taxels`` as a config: true (the default arrays), false / None (none), a
+    :class:`TaxelConfig` or a dict of its fields. Anything else raises a ``ValueError`` naming
+    the field."""
+    if taxels is None or taxels is False:
+        return None
+    if taxels is True:
+        return TaxelConfig()
+    if isinstance(taxels, TaxelConfig):
+        return taxels
+    if isinstance(taxels, Mapping):
+        known = {f.name for f in dataclasses.fields(TaxelConfig)}
+        unknown = sorted(set(map(str, taxels)) - known)
+        if unknown:
+            raise ValueError(
+                f"env.kwargs.taxels: unknown fields {unknown}; TaxelConfig has {sorted(known)}"
+            )
+        return TaxelConfig(**dict(taxels))
+    raise ValueError(
+        f"env.kwargs.taxels must be true, false or a map of TaxelConfig fields, got {taxels!r}"
+    )

@@ -9,7 +9,13 @@ object's pose. This module turns the simulator's exact values into such a readin
   quantised to the sensor's resolution, in the fingertip frame, then rotated to the world frame;
 * contact location: white noise, quantised, in the fingertip frame;
 * contact flag: the simulator saw a contact *and* the measured force exceeds a threshold. Without
-  contact the sensor still reads its bias and noise, and reports the pad centre as location.
+  contact the sensor still reads its bias and noise, and reports the pad centre as location;
+* slip velocity (taxel sensors only, ``envs.shadow_hand.taxels``): per-episode bias + white noise,
+  quantised, in the fingertip frame, then rotated to the world frame like the force; 0 where the
+  fingertip reports no contact (nothing slides on a pad that touches nothing).
+
+With taxel arrays the exact values are the arrays' readings (total force, load centroid, any
+taxel loaded, mean sliding velocity) rather than MuJoCo's contact sensor; the model is the same.
 
 Everything is off by default (an ideal sensor, used by the tests); recipes that claim realism turn
 it on. Randomness comes from a ``numpy.random.Generator`` the env seeds.
@@ -40,6 +46,9 @@ class TactileSensorConfig:
         location_noise: white noise std of the contact location on the pad, each axis, m.
         location_resolution: quantisation step of the contact location, m.
         contact_threshold: a contact is reported when the measured force exceeds this, N.
+        slip_noise: white noise std of each slip velocity axis, m/s (taxel sensors).
+        slip_bias: std of a per-episode constant bias of each slip velocity axis, m/s.
+        slip_resolution: quantisation step of each slip velocity axis, m/s.
     """
 
     force_noise: float = 0.0
@@ -48,6 +57,9 @@ class TactileSensorConfig:
     location_noise: float = 0.0
     location_resolution: float = 0.0
     contact_threshold: float = 0.0
+    slip_noise: float = 0.0
+    slip_bias: float = 0.0
+    slip_resolution: float = 0.0
 
     def __post_init__(self) -> None:
         for f in dataclasses.fields(self):
@@ -60,8 +72,10 @@ class TactileSensorConfig:
         """Noise of a fingertip tactile sensor on a real hand (the recipes that claim realism):
         0.05 N force noise, 0.02 N per-episode bias (what is left after taring the sensors before
         the grasp) and 0.01 N resolution per axis, 0.5 mm contact location noise and 0.1 mm
-        resolution, contact above 0.1 N. Orders of magnitude of capacitive / optical fingertip
-        sensors; set them from your sensor's datasheet."""
+        resolution, contact above 0.1 N; with taxel arrays, 2 mm/s slip velocity noise, 0.5 mm/s
+        per-episode bias and 0.1 mm/s resolution per axis (a slip estimate from a taxel array's
+        shear field at 100 Hz; incipient slip of 1-10 mm/s stands above it). Orders of magnitude
+        of capacitive / optical fingertip sensors; set them from your sensor's datasheet."""
         return cls(
             force_noise=0.05,
             force_bias=0.02,
@@ -69,11 +83,19 @@ class TactileSensorConfig:
             location_noise=0.0005,
             location_resolution=0.0001,
             contact_threshold=0.1,
+            slip_noise=0.002,
+            slip_bias=0.0005,
+            slip_resolution=0.0001,
         )
 
     @property
     def ideal(self) -> bool:
         return all(getattr(self, f.name) == 0 for f in dataclasses.fields(self))
+
+    @property
+    def ideal_slip(self) -> bool:
+        """No noise, bias or quantisation on the slip velocity."""
+        return self.slip_noise == self.slip_bias == self.slip_resolution == 0
 
 
 def _quantise(x: np.ndarray, step: float) -> np.ndarray:
@@ -83,19 +105,28 @@ def _quantise(x: np.ndarray, step: float) -> np.ndarray:
 class TactileSensorModel:
     """Applies a :class:`TactileSensorConfig` to the simulator's tactile window."""
 
-    def __init__(self, cfg: TactileSensorConfig, pad_centre: np.ndarray):
+    def __init__(self, cfg: TactileSensorConfig, pad_centre: np.ndarray, taxels: bool = False):
         """``pad_centre`` [F, 3]: each pad's centre in its fingertip frame, m (the location
-        reported when a fingertip touches nothing)."""
+        reported when a fingertip touches nothing). ``taxels``: the fingertips are taxel arrays
+        (the window carries their readings, ``envs.shadow_hand.taxels``), which also measure the
+        slip velocity."""
         self.cfg = cfg
         self.pad_centre = np.asarray(pad_centre, dtype=float)
         self.n_fingers = len(self.pad_centre)
+        self.taxels = bool(taxels)
         self._bias = np.zeros((self.n_fingers, 3))
+        self._slip_bias = np.zeros((self.n_fingers, 3))
 
     def reset(self, rng: np.random.Generator) -> None:
-        """Draw the per-episode force bias."""
+        """Draw the per-episode force bias (and, with taxels, the slip velocity bias)."""
         self._bias = (
             rng.normal(0.0, self.cfg.force_bias, (self.n_fingers, 3))
             if self.cfg.force_bias > 0
+            else np.zeros((self.n_fingers, 3))
+        )
+        self._slip_bias = (
+            rng.normal(0.0, self.cfg.slip_bias, (self.n_fingers, 3))
+            if self.taxels and self.cfg.slip_bias > 0
             else np.zeros((self.n_fingers, 3))
         )
 
@@ -108,13 +139,19 @@ class TactileSensorModel:
         location on the pad [W, F, 3] m, contact [W, F]); a hardware driver sends exactly this.
 
         ``window`` holds the task's exact ``tactile_force`` (world), ``tactile_location`` (fingertip
-        frame), ``tactile_contact`` and ``pad_rotation`` (world <- fingertip).
+        frame), ``tactile_contact`` and ``pad_rotation`` (world <- fingertip); with taxels, the
+        arrays' ``taxel_total`` (fingertip frame), ``taxel_location`` and ``taxel_contact``.
         """
         cfg = self.cfg
         rot = window["pad_rotation"]
-        found = window["tactile_contact"]
-        f_local = _einsum("wfji,wfj->wfi", rot, window["tactile_force"])
-        loc = window["tactile_location"]
+        if self.taxels:
+            found = window["taxel_contact"]
+            f_local = window["taxel_total"]
+            loc = window["taxel_location"]
+        else:
+            found = window["tactile_contact"]
+            f_local = _einsum("wfji,wfj->wfi", rot, window["tactile_force"])
+            loc = window["tactile_location"]
         if not cfg.ideal:
             if cfg.force_noise > 0:
                 f_local = f_local + rng.normal(0.0, cfg.force_noise, f_local.shape)
@@ -141,3 +178,29 @@ class TactileSensorModel:
         force = _einsum("wfij,wfj->wfi", rot, f_local)
         position = pad + _einsum("wfij,wfj->wfi", rot, loc)
         return force, position, contact
+
+    def measure_slip(
+        self, window: dict[str, np.ndarray], contact: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """The slip velocity the taxel arrays report [W, F, 3] (m/s, fingertip frame): the
+        window's exact ``tactile_slip`` with the configured bias, noise and quantisation, and 0
+        where ``contact`` [W, F] (the measured contact, :meth:`measure`'s) is false. Call it
+        after :meth:`measure` on the same window (the noise draws follow its)."""
+        if not self.taxels:
+            raise ValueError("these fingertip sensors have no taxels: they measure no slip")
+        cfg = self.cfg
+        slip = window["tactile_slip"]
+        if not cfg.ideal_slip:
+            if cfg.slip_noise > 0:
+                slip = slip + rng.normal(0.0, cfg.slip_noise, slip.shape)
+            slip = _quantise(slip + self._slip_bias, cfg.slip_resolution)
+        return np.where(contact[..., None], slip, 0.0)
+
+    def read_slip(
+        self, window: dict[str, np.ndarray], contact: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """[W, F, 3] slip velocity, world m/s, as measured: :meth:`measure_slip` composed with
+        the fingertip frames (``pad_rotation``, forward kinematics), exactly like the force."""
+        return _einsum(
+            "wfij,wfj->wfi", window["pad_rotation"], self.measure_slip(window, contact, rng)
+        )

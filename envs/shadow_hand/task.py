@@ -44,6 +44,7 @@ from envs.shadow_hand.controller import (
 from envs.shadow_hand.grasp_pose import solve_grasp_targets
 from envs.shadow_hand.physics import GraspPhysics
 from envs.shadow_hand.scene import SceneConfig, build_scene_xml, wrist_pivot
+from envs.shadow_hand.taxels import TaxelConfig, TaxelGrid
 
 __all__ = ["GraspEnvironment", "GraspTask", "TaskConfig", "make_environment"]
 
@@ -102,6 +103,7 @@ class GraspTask(base.Task):
         task: TaskConfig | None = None,
         controller: ControllerConfig | None = None,
         random=None,
+        taxels: TaxelConfig | None = None,
     ):
         super().__init__(random=random)
         self.scene = scene
@@ -122,6 +124,12 @@ class GraspTask(base.Task):
         self._rel0 = np.zeros(3)
         self._t0 = 0.0
         self._hand_qpos_index = physics.index.hand_qpos
+        # fingertip taxel arrays (None: the contact sensors alone, the default)
+        self.taxels = (
+            None
+            if taxels is None
+            else TaxelGrid(taxels, physics.model.ptr, physics.index, self.cfg.samples_per_step)
+        )
 
     # --- dm_control Task API ---
     def action_spec(self, physics):
@@ -262,13 +270,17 @@ class GraspTask(base.Task):
             "base_quaternion": np.zeros((w, 4)),
         }
         record = proprio if self.cfg.record_proprio else None
+        grid = self.taxels
         for k in range(w):
             self._substep(physics, sens[k], record, k)
             xpos.take(tips, axis=0, out=pad_x[k])
             xmat.take(tips, axis=0, out=pad_r9[k])
             obj_x[k] = xpos[obj]
             times[k] = v.data.time
+            if grid is not None:
+                grid.record(v.data, k)
         force, pos = sens[:, :, 1:4].copy(), sens[:, :, 4:7].copy()
+        taxels = {} if grid is None else grid.read(pad_x, pad_r)
         return {
             "tactile_force": force,
             "tactile_position": pos,
@@ -280,6 +292,7 @@ class GraspTask(base.Task):
             "tactile_time": times - physics.model.opt.timestep - self._t0,
             "object_position": obj_x,
             **proprio,
+            **taxels,
         }
 
     def _substep(
@@ -352,13 +365,15 @@ def make_environment(
     task: TaskConfig | None = None,
     controller: ControllerConfig | None = None,
     seed: int | None = None,
+    taxels: TaxelConfig | None = None,
 ) -> GraspEnvironment:
-    """Build the dm_control grasp environment."""
+    """Build the dm_control grasp environment (``taxels``: fingertip taxel arrays, see
+    ``envs.shadow_hand.taxels``; None: the contact sensors alone)."""
     scene = scene or SceneConfig()
     task = task or TaskConfig()
     physics = GraspPhysics.from_xml_string(build_scene_xml(scene))
     physics.legacy_step = False
-    grasp = GraspTask(physics, scene, task, controller, random=seed)
+    grasp = GraspTask(physics, scene, task, controller, random=seed, taxels=taxels)
     env = GraspEnvironment(
         physics, grasp, time_limit=task.duration, control_timestep=1.0 / task.control_rate
     )

@@ -1,0 +1,336 @@
+"""Taxel arrays on the grasping fingertip pads: per-taxel 3-axis force and sliding velocity.
+
+Each grasping fingertip carries a grid of taxels (``TaxelConfig``: 8 along the finger by 6
+around it, 3 mm apart; 3.6 mm on the thumb) laid on the surface of its collision capsule, over
+the palmar pad where the grasp's contacts fall (thumb: along its side; fingers: over the end of
+the cylinder and the tip cap). At every tactile sample the grid reads, from MuJoCo's contacts
+between the fingertip and the object:
+
+* **force** per taxel [N, 3] (N, fingertip frame): each contact's force on the object (normal
+  and friction, from the constraint solver: what MuJoCo's ``contact`` sensor sums) spread over
+  the pad as the pressure of a compliant skin: a Hertzian patch of radius
+  ``a = (3 F_n R / 4 E*)^(1/3)`` around the contact point (R the pad's radius, E* the skin's
+  modulus, a at least half a pitch: the cover layer spreads any load over at least that),
+  integrated over each taxel's area (3 x 3 points per taxel), times ``gain``;
+* **pressure** per taxel [N] (Pa): the normal part of its force over its area;
+* **sliding velocity** per taxel [N, 3] (m/s, fingertip frame): the velocity of the object's
+  surface relative to the pad at the taxel, tangential to the pad (rigid-body velocities of the
+  object and the fingertip at the taxel's position, from the same forward pass as the contacts).
+
+A fingertip's reading is then what the existing keys mean: the total force (sum over taxels),
+the contact location (the taxels' normal-force-weighted centroid), contact (any taxel loaded),
+and the slip velocity: the normal-force-weighted mean of the taxels' sliding velocities.
+
+Why not MuJoCo's built-in ``tactile`` sensor (``mjSENS_TACTILE``, measured with MuJoCo 4.1 on
+this scene; ``benchmarks/slip_signal.py`` repeats the first two measurements):
+
+* it samples the *rigid* interpenetration depth at its mesh vertices. MuJoCo's stiff contacts
+  here penetrate 0.05-0.2 mm (about 5e4 N/m per contact), so on these 7-9 mm radius pads the
+  penetrated patch is 1-2 mm across, below a taxel pitch: with an 8 x 6 ``plate`` mesh on each
+  pad, in a static hold at F* = 8 N the middle finger's 48 taxels all read 0, the first
+  finger's 2 (159 and 843 um: the flat plate's tilt against the face, not the load), the
+  thumb's 32 (a 0-330 um ramp, the same tilt). Summed depth does not follow the force (first
+  finger: 1.0 mm at 7.1 N, 1.4 mm at 12.5 N), so no pressure model calibrates on it;
+* its two tangential channels are unsigned speeds ``|v . t1|``, ``|v . t2|``, no direction,
+  and on a ``plate`` mesh they are the slip along one plate axis and the speed along the plate
+  normal: a slip of (20.7, 10.4, 0.2) mm/s in the plate frame read as (10.4, 0.2) mm/s;
+* it needs a ``mesh`` geom per pad and an SDF octree on any mesh object (the prism).
+
+The grid here keeps what the built-in sensor measures (per taxel: load from the contact, and the
+relative sliding velocity) and gives it the spatial extent, sign and direction a real fingertip
+array reports. It changes nothing in the simulation: the force controllers still close their
+loops on the contact sensor, so an env with taxels runs the very same physics as one without.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import mujoco
+import numpy as np
+
+from envs.shadow_hand.grasp_pose import PAD_NORMAL_LOCAL
+
+__all__ = ["PAD_CENTRE_S", "TaxelConfig", "TaxelGrid"]
+
+# Where each pad's grid is centred along the capsule, m of arc length from the proximal end of
+# its cylinder (the grid runs onto the tip cap beyond the cylinder). Measured contact points of
+# the box grasp (F* 4-14 N): thumb along its side at 9-26 mm (two contacts at once above ~6 N);
+# fingers on the cap, 26-28 mm, 33 deg from the palmar normal towards the thumb side.
+PAD_CENTRE_S = {"th": 0.0175, "ff": 0.023, "mf": 0.023, "rf": 0.023}
+_SUB = 3  # integration points per taxel and direction
+_MAX_CONTACTS = 24  # per sample, all contacts of the scene (a capsule-box pair makes at most 2)
+_ROWS = np.arange(3)
+
+
+@dataclasses.dataclass(frozen=True)
+class TaxelConfig:
+    """Layout and skin of the fingertip taxel arrays.
+
+    Args:
+        rows: taxels along the finger (the capsule axis).
+        cols: taxels around the finger, centred on the pad's normal.
+        pitch: taxel spacing along and around the finger pads, m of arc.
+        thumb_pitch: the same on the thumb's larger pad, m.
+        skin_modulus: effective modulus E* of the skin over the taxels, Pa (a silicone
+            elastomer: 0.5-2 MPa); sets the patch a load spreads over.
+        gain: taxel force per N of load, calibrated against MuJoCo's contact sensor: the
+            least-squares ratio of the contact sensor's force to the unit-gain arrays' total
+            over static holds of the 0.9 kg box at F* = 4, 8 and 14 N (every fingertip and
+            sample of the last half second; ``benchmarks/slip_signal.py --calibrate``). What it
+            corrects is the integration of the pressure over the curved, discrete pad.
+        threshold: a taxel counts as loaded above this normal force, N (0: any load).
+    """
+
+    rows: int = 8
+    cols: int = 6
+    pitch: float = 0.003
+    thumb_pitch: float = 0.0036
+    skin_modulus: float = 1.0e6
+    gain: float = 0.9945
+    threshold: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("rows", "cols"):
+            v = getattr(self, name)
+            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 32):
+                raise ValueError(f"taxels.{name} must be an integer in [1, 32], got {v!r}")
+        checks = {
+            "pitch": (0.0005, 0.01, "m"),
+            "thumb_pitch": (0.0005, 0.01, "m"),
+            "skin_modulus": (1e4, 1e9, "Pa"),
+            "gain": (0.1, 10.0, ""),
+        }
+        for name, (lo, hi, unit) in checks.items():
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and np.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"taxels.{name} must be in [{lo:g}, {hi:g}] {unit}, got {v!r}")
+        if not (np.isfinite(self.threshold) and self.threshold >= 0):
+            raise ValueError(f"taxels.threshold must be >= 0 N, got {self.threshold!r}")
+
+    @property
+    def count(self) -> int:
+        return self.rows * self.cols
+
+
+def _capsule_point(s, phi, radius, length):
+    """Surface point and outward normal of a capsule (axis z, cylinder z in [-L/2, L/2]) at arc
+    length ``s`` from the cylinder's lower end and angle ``phi`` about the axis; beyond the
+    cylinder the arc runs over the hemispherical caps. Arrays broadcast; returns ([..., 3],
+    [..., 3], cos(latitude) [...])."""
+    s, phi = np.broadcast_arrays(np.asarray(s, float), np.asarray(phi, float))
+    over = np.clip(s - length, 0.0, None) - np.clip(-s, 0.0, None)  # arc beyond the cylinder
+    theta = np.clip(over / radius, -np.pi / 2, np.pi / 2)  # latitude on the cap
+    z_axis = np.clip(s, 0.0, length) - length / 2
+    c = np.cos(theta)
+    normal = np.stack([c * np.cos(phi), c * np.sin(phi), np.sin(theta)], -1)
+    point = normal * radius
+    point[..., 2] += z_axis
+    return point, normal, c
+
+
+class TaxelGrid:
+    """The taxel arrays of the grasping fingertips of a compiled scene, and the readings they
+    take from the simulator's contacts (see the module docstring).
+
+    Per tactile sample :meth:`record` copies what the readings need (contacts with the object,
+    body velocities) into the window's buffers; :meth:`read` then computes the window's taxel
+    and fingertip readings at once.
+    """
+
+    def __init__(self, cfg: TaxelConfig, model: mujoco.MjModel, index, window: int):
+        self.cfg = cfg
+        self.window = window
+        fingers = index.fingers
+        self.n_fingers = f = len(fingers)
+        n, sub = cfg.count, _SUB
+        self.positions = np.zeros((f, n, 3))  # taxel centres, fingertip (distal body) frame
+        self.normals = np.zeros((f, n, 3))  # outward pad normals there
+        self.areas = np.zeros((f, n))
+        self._sub_points = np.zeros((f, n * sub * sub, 3))  # integration points
+        self._sub_areas = np.zeros((f, n * sub * sub))
+        self.radius = np.zeros(f)
+        self.pitch = np.zeros(f)
+        for i, fi in enumerate(fingers):
+            pitch = cfg.thumb_pitch if fi.name == "th" else cfg.pitch
+            rows = (np.arange(cfg.rows) - (cfg.rows - 1) / 2) * pitch
+            cols = (np.arange(cfg.cols) - (cfg.cols - 1) / 2) * pitch
+            offsets = (np.arange(sub) - (sub - 1) / 2) * pitch / sub
+            g = fi.geom
+            if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
+                raise ValueError(f"taxels: fingertip geom of {fi.name} is not a capsule")
+            r, half = float(model.geom_size[g][0]), float(model.geom_size[g][1])
+            rot = np.zeros(9)
+            mujoco.mju_quat2Mat(rot, model.geom_quat[g])
+            rot = rot.reshape(3, 3)  # body <- geom
+            pos = model.geom_pos[g].copy()
+            normal = rot.T @ PAD_NORMAL_LOCAL[fi.name]
+            phi0 = np.arctan2(normal[1], normal[0])
+            s0 = PAD_CENTRE_S[fi.name]
+            limit = 2 * half + r * np.pi / 2  # the tip of the cap
+            s = s0 + rows
+            if s.min() - pitch / 2 < -r * np.pi / 2 or s.max() + pitch / 2 > limit:
+                raise ValueError(
+                    f"taxels: {cfg.rows} rows at {pitch:g} m run off the {fi.name} fingertip"
+                )
+            phi = phi0 + cols / r
+            ss, pp = np.meshgrid(s, phi, indexing="ij")  # [rows, cols]
+            point, nrm, c = _capsule_point(ss, pp, r, 2 * half)
+            self.positions[i] = (point.reshape(-1, 3) @ rot.T) + pos
+            self.normals[i] = nrm.reshape(-1, 3) @ rot.T
+            self.areas[i] = (pitch * pitch * c).reshape(-1)
+            # integration points: sub x sub per taxel, in the taxels' order
+            ds = ss[..., None, None] + offsets[:, None]  # [rows, cols, sub, 1]
+            dp = pp[..., None, None] + offsets[None, :] / r  # [rows, cols, 1, sub]
+            sp, _, sc = _capsule_point(ds, dp, r, 2 * half)
+            self._sub_points[i] = (sp.reshape(-1, 3) @ rot.T) + pos
+            self._sub_areas[i] = (sc * (pitch / sub) ** 2).reshape(-1)
+            self.radius[i] = r
+            self.pitch[i] = pitch
+        self.centre = self.positions.mean(1)  # reported location when nothing touches
+        # [F, N * 3, 6]: the tangential sliding velocity at each taxel T from the fingertip-frame
+        # [b, Omega] of a rigid relative motion (v = b + Omega x T): [P, -P [T]x], P = I - n n^T
+        t, nrm = self.positions, self.normals
+        zero = np.zeros(t.shape[:2])
+        skew = np.stack(
+            [
+                np.stack([zero, -t[..., 2], t[..., 1]], -1),
+                np.stack([t[..., 2], zero, -t[..., 0]], -1),
+                np.stack([-t[..., 1], t[..., 0], zero], -1),
+            ],
+            -2,
+        )  # [T]x
+        proj = np.eye(3) - nrm[..., :, None] * nrm[..., None, :]
+        self._slide_map = np.concatenate([proj, -proj @ skew], -1).reshape(f, n * 3, 6)
+        self._sub_sq = (self._sub_points**2).sum(-1)  # [F, N * S^2]
+        # body -> fingertip index (-1: another body), and the object's body
+        self._tip_of_body = np.full(model.nbody, -1)
+        self._tip_of_body[index.tip_bodies] = np.arange(f)
+        self._object_body = index.object_body
+        self._geom_body = model.geom_bodyid.copy()
+        self._bodies = np.concatenate([[index.object_body], index.tip_bodies])
+        self._roots = model.body_rootid[self._bodies]
+        # per-window buffers of the raw contacts, filled by record(), processed by read()
+        w, k = window, _MAX_CONTACTS
+        self._ncon = np.zeros(w, dtype=int)
+        self._geom = np.zeros((w, k, 2), dtype=int)
+        self._pos = np.zeros((w, k, 3))
+        self._frame = np.zeros((w, k, 9))
+        self._efc = np.zeros((w, k, 3))  # contact-frame force (normal, friction) per contact
+        self._cvel = np.zeros((w, len(self._bodies), 6))
+        self._com = np.zeros((w, len(self._bodies), 3))
+        self.truncated = 0  # samples with more contacts than the buffer holds (the rest dropped)
+
+    # --- per sample ---
+    def record(self, data: mujoco.MjData, k: int) -> None:
+        """Copy sample ``k``'s contacts and body velocities (the forward pass of the last
+        ``mj_step``: the instant of the contact sensors). A handful of copies: the selection and
+        everything else happen once per window in :meth:`read`."""
+        data.cvel.take(self._bodies, axis=0, out=self._cvel[k])
+        data.subtree_com.take(self._roots, axis=0, out=self._com[k])
+        n = data.ncon
+        if n > _MAX_CONTACTS:
+            self.truncated += 1
+            n = _MAX_CONTACTS
+        self._ncon[k] = n
+        if n:
+            con = data.contact
+            self._geom[k, :n] = con.geom[:n]
+            self._pos[k, :n] = con.pos[:n]
+            self._frame[k, :n] = con.frame[:n]
+            # elliptic cones: the first 3 rows of a contact are its force in the contact frame
+            self._efc[k, :n] = data.efc_force[con.efc_address[:n, None] + _ROWS]
+
+    # --- per window ---
+    def read(self, pad_x: np.ndarray, pad_r: np.ndarray) -> dict[str, np.ndarray]:
+        """The window's taxel readings from the recorded samples, with the fingertip frames
+        ``pad_x`` [W, F, 3] and ``pad_r`` [W, F, 3, 3] (world <- fingertip) of the same
+        instants. Returns (fingertip frame throughout):
+
+        ``taxel_force`` [W, F, N, 3] N (on the object), ``taxel_pressure`` [W, F, N] Pa,
+        ``taxel_slip`` [W, F, N, 3] m/s, and per fingertip ``taxel_total`` [W, F, 3] (force on
+        the object), ``taxel_location`` [W, F, 3] (normal-force-weighted centroid; the grid's
+        centre when nothing touches), ``taxel_contact`` [W, F] and ``tactile_slip`` [W, F, 3]
+        (the normal-force-weighted mean sliding velocity; 0 without contact)."""
+        cfg = self.cfg
+        w, f, n = self.window, self.n_fingers, cfg.count
+        ws, ks = np.nonzero(np.arange(_MAX_CONTACTS) < self._ncon[:, None])
+        body = self._geom_body[self._geom[ws, ks]]  # [C, 2]
+        tip1, tip2 = self._tip_of_body[body[:, 0]], self._tip_of_body[body[:, 1]]
+        first = (tip1 >= 0) & (body[:, 1] == self._object_body)  # the fingertip is geom1
+        second = (tip2 >= 0) & (body[:, 0] == self._object_body)
+        keep = first | second
+        ws, ks, first = ws[keep], ks[keep], first[keep]
+        tip = np.where(first, tip1[keep], tip2[keep])
+        force = np.zeros((w * f, n * 3))
+        if ws.size:
+            efc = self._efc[ws, ks]
+            frame = self._frame[ws, ks].reshape(-1, 3, 3)  # rows: normal, tangent 1, tangent 2
+            # force on the object, world: geom1 pushes geom2 along the frame
+            f_world = np.einsum("cji,cj->ci", frame, efc) * np.where(first, 1.0, -1.0)[:, None]
+            rot = pad_r[ws, tip]  # [C, 3, 3]
+            p_loc = np.einsum("cji,cj->ci", rot, self._pos[ws, ks] - pad_x[ws, tip])
+            f_loc = np.einsum("cji,cj->ci", rot, f_world)
+            fn = np.clip(efc[:, 0], 0.0, None)
+            a = np.maximum(
+                np.cbrt(3 * fn * self.radius[tip] / (4 * cfg.skin_modulus)), 0.5 * self.pitch[tip]
+            )
+            share = np.empty((ws.size, n))
+            for j in range(f):  # per fingertip: squared distances as one product
+                on = np.flatnonzero(tip == j)
+                if on.size == 0:
+                    continue
+                p = p_loc[on]
+                d2 = self._sub_sq[j] - 2.0 * (p @ self._sub_points[j].T)
+                d2 += (p * p).sum(-1)[:, None]
+                # Hertzian pressure per N of load: 3 / (2 pi a^2) sqrt(1 - r^2 / a^2)
+                aa = a[on] * a[on]
+                prof = np.sqrt(np.clip(1.0 - d2 / aa[:, None], 0.0, None))
+                prof *= self._sub_areas[j]
+                share[on] = prof.reshape(on.size, n, -1).sum(-1) / aa[:, None]
+            share *= cfg.gain * 3.0 / (2 * np.pi)  # [C, N]
+            # sum over each (sample, fingertip)'s contacts: one product with a 0/1 matrix
+            owner = np.zeros((w * f, ws.size))
+            owner[ws * f + tip, np.arange(ws.size)] = 1.0
+            force = owner @ (share[:, :, None] * f_loc[:, None, :]).reshape(ws.size, n * 3)
+        force = force.reshape(w, f, n, 3)
+        normal = np.einsum("wfni,fni->wfn", force, self.normals)
+        loaded = normal > cfg.threshold
+        weight = np.where(loaded, normal, 0.0)
+        total_w = weight.sum(-1)  # [W, F]
+        contact = loaded.any(-1)
+        safe = np.where(contact, total_w, 1.0)[..., None]
+        location = np.einsum("wfn,fni->wfi", weight, self.positions) / safe
+        location = np.where(contact[..., None], location, self.centre)
+        slip = self._sliding(pad_x, pad_r)  # [W, F, N, 3]
+        mean_slip = np.einsum("wfn,wfni->wfi", weight, slip) / safe
+        return {
+            "taxel_force": force,
+            "taxel_pressure": normal / self.areas,
+            "taxel_slip": slip,
+            "taxel_total": np.einsum("wfn,wfni->wfi", loaded.astype(float), force),
+            "taxel_location": location,
+            "taxel_contact": contact,
+            "tactile_slip": np.where(contact[..., None], mean_slip, 0.0),
+        }
+
+    def _sliding(self, pad_x: np.ndarray, pad_r: np.ndarray) -> np.ndarray:
+        """Tangential velocity of the object's surface relative to the pad at every taxel
+        [W, F, N, 3], fingertip frame.
+
+        The rigid-body velocity difference is affine in the point: v(x) = b + Omega x x with
+        Omega = omega_object - omega_tip and b from both bodies' velocities at their trees'
+        centres of mass (MuJoCo's ``cvel``); in the fingertip frame the taxels' share of it is
+        one product with their fixed skew matrices."""
+        cvel, com = self._cvel, self._com  # [W, 1 + F, 6] ([angular, linear]), [W, 1 + F, 3]
+        om, lin = cvel[..., :3], cvel[..., 3:]
+        # velocity each body's motion gives the world origin: v - omega x c = v + c x omega
+        at_origin = lin + np.cross(com, om)
+        big_omega = om[:, :1] - om[:, 1:]  # [W, F, 3]
+        b = at_origin[:, :1] - at_origin[:, 1:] + np.cross(big_omega, pad_x)  # at the pad origin
+        x = np.concatenate([b, big_omega], -1)  # [W, F, 6] world
+        x = np.einsum("wfji,wfjk->wfik", pad_r, x.reshape(*x.shape[:2], 2, 3).swapaxes(-1, -2))
+        x = x.swapaxes(-1, -2).reshape(*x.shape[:2], 6)  # [b, Omega] in the fingertip frame
+        # tangential part at every taxel: [P, P (-[T]x)] @ [b; Omega], P = I - n n^T
+        rel = self._slide_map @ x.transpose(1, 2, 0)  # [F, N * 3, W]
+        return rel.transpose(2, 0, 1).reshape(self.window, self.n_fingers, -1, 3)

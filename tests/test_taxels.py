@@ -1,0 +1,170 @@
+"""Fingertip taxel arrays (``env.kwargs.taxels``): the physics they read, not just the plumbing.
+
+Static holds of the 0.9 kg box: the arrays' total force and load centroid against MuJoCo's
+contact sensor, no slip. A grip too weak for the dynamic Z-lift: the slip velocity against the
+object's own motion in each fingertip's frame. Then the sensor model's slip noise, the keys and
+specs, and the recipe option. The measurement code is ``benchmarks/slip_signal.py``'s, which
+reports the same figures.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+import numpy as np
+import pytest
+import torch
+
+from envs.shadow_hand.env import make_env
+from envs.shadow_hand.sensors import TactileSensorConfig, TactileSensorModel
+from envs.shadow_hand.taxels import TaxelConfig
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.dirname(__file__)), "benchmarks"))
+import slip_signal  # noqa: E402
+
+SLIP = ("tactile", "slip_velocity")
+
+
+@pytest.fixture(scope="module")
+def hold():
+    """A static hold at F* = 6 N (not one of the calibration forces)."""
+    return slip_signal.static_hold(6.0)
+
+
+def test_static_hold_taxel_force_and_position_match_the_contact_sensor(hold):
+    assert hold["all_in_contact"] and hold["contact_agrees"]
+    # the total force vector of each fingertip's 48 taxels, every sample of the last 0.5 s
+    assert hold["force_rel_err"] < 0.05, hold["force_rel_err"]
+    assert hold["position_err_mm"] < 1.0, hold["position_err_mm"]
+
+
+def test_static_hold_taxel_images_spread_the_load_and_sum_to_it():
+    env = make_env(mass=0.9, seed=0, taxels=True)
+    env.reset_task()
+    env.command(np.zeros(6), 8.0)
+    obs = env.run_period()
+    grid = env._task.taxels
+    n = TaxelConfig().count
+    assert obs["taxel_force"].shape == (env.window, env.n_fingers, n, 3)
+    loaded = (obs["taxel_pressure"][-1] > 0).sum(-1)
+    assert (loaded >= 4).all(), loaded  # patches of 2-4 mm radius over 3-3.6 mm taxels
+    assert (obs["taxel_pressure"][-1].max(-1) < 1e6).all()  # < 1 MPa: a skin, not a point
+    # the fingertip reading is the sum of its loaded taxels
+    total = obs["taxel_force"].sum(-2)
+    np.testing.assert_allclose(obs["taxel_total"], total, rtol=1e-12, atol=1e-12)
+    assert grid.truncated == 0
+
+
+def test_taxels_change_nothing_in_the_simulation():
+    """The force loops close on the contact sensor either way: the same trajectory, bit for
+    bit, and the default env's keys without the slip velocity."""
+    plain, tax = make_env(mass=0.9, seed=3), make_env(mass=0.9, seed=3, taxels=True)
+    a, b = plain.reset_task(), tax.reset_task()
+    for env in (plain, tax):
+        env.command(np.array([0.0, 0.0, 0.1, 0.0, 0.2, 0.0]), 7.0)
+    for _ in range(3):
+        a, b = plain.run_period(), tax.run_period()
+    for key in ("tactile_force", "tactile_position", "object_position", "qpos"):
+        assert a[key].tobytes() == b[key].tobytes(), key
+    assert SLIP not in plain.observation_spec.keys(True, True)
+    assert tax.observation_spec[SLIP].shape == (tax.window, tax.n_fingers, 3)
+    assert "taxel_force" not in a
+
+
+def test_slip_velocity_is_zero_in_a_static_hold(hold):
+    assert hold["slip_mean_mm_s"] < 0.2, hold["slip_mean_mm_s"]
+    assert hold["slip_max_mm_s"] < 1.0, hold["slip_max_mm_s"]
+
+
+def test_slip_velocity_follows_the_object_sliding_in_the_hand():
+    """dyn_zlift_900g at F* = 5 N, below its least holding force: the box slides down in the
+    hand for seconds until it is lost. The taxel slip speed against the object's material point
+    followed in the fingertip frame (differenced over +-1 sample, the taxel slip averaged over
+    the same interval)."""
+    out = slip_signal.dynamic_slip(5.0)
+    assert out["lost_at_s"] is not None and out["lost_at_s"] > 2.0, out  # slid, then lost
+    assert out["samples"] > 1000
+    assert out["slip_speed_corr"] >= 0.9, out
+    assert min(out["slip_component_corr"]) > 0.7, out  # the direction too, axis by axis
+    mean = out["mean_speed_mm_s"]
+    assert mean["taxels"] == pytest.approx(mean["reference"], rel=0.2), mean
+    assert out["max_speed_mm_s"]["taxels"] > 10.0  # it did slide: bursts of cm/s
+
+
+def test_env_emits_the_slip_velocity_in_world_frame_through_the_fingertip_frames():
+    env = make_env(mass=0.9, seed=0, taxels=True, duration=1.0)
+    td = env.reset()
+    assert td[SLIP].shape == (env.window, env.n_fingers, 3) and td[SLIP].dtype == torch.float32
+    obs = env.run_period()
+    out = env._observation(obs)
+    world = np.einsum("wfij,wfj->wfi", obs["pad_rotation"], obs["tactile_slip"])
+    np.testing.assert_allclose(out[SLIP].numpy(), world, rtol=1e-5, atol=1e-9)
+    # the tactile keys are the arrays' (ideal sensor model): force, contact point, contact
+    force = np.einsum("wfij,wfj->wfi", obs["pad_rotation"], obs["taxel_total"])
+    np.testing.assert_allclose(out["tactile", "force"].numpy(), force, rtol=1e-5, atol=1e-6)
+    assert torch.equal(out["tactile", "contact"], torch.as_tensor(obs["taxel_contact"]))
+
+
+def test_slip_noise_bias_and_resolution():
+    rng = np.random.default_rng(0)
+    w, f = 4000, 3
+    window = {
+        "pad_rotation": np.broadcast_to(np.eye(3), (w, f, 3, 3)).copy(),
+        "pad_position": np.zeros((w, f, 3)),
+        "taxel_total": np.broadcast_to([0.0, 0.0, 2.0], (w, f, 3)).copy(),
+        "taxel_location": np.zeros((w, f, 3)),
+        "taxel_contact": np.ones((w, f), dtype=bool),
+        "tactile_slip": np.broadcast_to([0.004, -0.002, 0.0], (w, f, 3)).copy(),
+    }
+    window["taxel_contact"][:, 2] = False  # the third fingertip touches nothing
+    cfg = TactileSensorConfig(slip_noise=0.002, slip_bias=0.003, slip_resolution=0.0001)
+    model = TactileSensorModel(cfg, np.zeros((f, 3)), taxels=True)
+    model.reset(rng)
+    _, _, contact = model.measure(window, rng)
+    slip = model.read_slip(window, contact, rng)
+    err = slip[:, :2] - window["tactile_slip"][:, :2]
+    assert err.std(0).mean() == pytest.approx(0.002, rel=0.1)  # white noise
+    assert np.abs(err.mean(0)).max() > 0.001  # a per-episode bias of std 3 mm/s
+    np.testing.assert_allclose(slip / 1e-4, np.round(slip / 1e-4), atol=1e-6)  # quantised
+    assert (slip[:, 2] == 0).all()  # no contact, no slip
+    ideal = TactileSensorModel(TactileSensorConfig(), np.zeros((f, 3)), taxels=True)
+    exact = ideal.read_slip(window, window["taxel_contact"], rng)
+    assert np.array_equal(exact[:, :2], window["tactile_slip"][:, :2])
+    real = TactileSensorConfig.realistic()
+    assert real.slip_noise > 0 and real.slip_bias > 0 and real.slip_resolution > 0
+    assert TactileSensorConfig().ideal_slip and not real.ideal_slip
+    with pytest.raises(ValueError, match="sensor.slip_noise"):
+        TactileSensorConfig(slip_noise=-1.0)
+    with pytest.raises(ValueError, match="no taxels"):
+        TactileSensorModel(cfg, np.zeros((f, 3))).measure_slip(window, contact, rng)
+
+
+def test_realistic_taxel_env_is_seeded_and_noisy():
+    def run(seed):
+        env = make_env(mass=0.9, seed=seed, taxels=True, sensor="realistic", duration=0.5)
+        return env.rollout(3, lambda td: td.set("action", torch.tensor([0.0] * 6 + [8.0])))
+
+    a, b, c = run(1), run(1), run(2)
+    assert torch.equal(a["next", *SLIP], b["next", *SLIP])
+    assert not torch.equal(a["next", *SLIP], c["next", *SLIP])
+
+
+def test_taxel_option_from_the_recipes_and_its_errors():
+    from torchrl_energy.config import load_config
+    from torchrl_energy.errors import ConfigError
+    from torchrl_energy.loop import make_base_env
+
+    cfg = load_config(["env=sim_taxels", "task.duration=1.0", "task.control_period=0.1"])
+    assert cfg.env.kwargs["taxels"] is True
+    env = make_base_env(cfg, seed=0)
+    assert env.has_taxels and SLIP in env.observation_spec.keys(True, True)
+    cfg = load_config(["env=sim", "+env.kwargs.taxels={pitch: 0.0028}"])
+    assert make_base_env(cfg, seed=0).taxel_cfg.pitch == 0.0028
+    for bad, match in (("maybe", "env.kwargs.taxels must be true, false or a map"),
+                       ("{rows: 0}", "taxels.rows"),
+                       ("{spacing: 1}", "unknown fields")):  # fmt: skip
+        cfg = load_config(["env=sim", f"+env.kwargs.taxels={bad}"])
+        with pytest.raises(ConfigError, match="env.kwargs") as info:
+            make_base_env(cfg, seed=0)
+        assert match in str(info.value) and "\n" not in str(info.value)
