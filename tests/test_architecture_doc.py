@@ -52,6 +52,21 @@ def keys_table() -> dict[tuple[str, ...], tuple[tuple, str]]:
 
 
 TABLE = keys_table()
+
+
+def taxel_rows() -> set[tuple[str, ...]]:
+    """The rows the table attributes to envs with taxel arrays ("env (taxels)")."""
+    body = DOC.read_text().split("<!-- keys-table:begin -->")[1].split("<!-- keys-table:end -->")[0]
+    out = set()
+    for line in body.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if ROW.match(line) and len(cells) > 4 and cells[4] == "env (taxels)":
+            key = ast.literal_eval(cells[0].strip("`"))
+            out.add((key,) if isinstance(key, str) else tuple(key))
+    return out
+
+
+TAXEL_ROWS = taxel_rows()
 ENV_GROUPS = ("tactile", "proprio", "privileged", "action", "reward", "done", "terminated")
 ENV_GROUPS += ("truncated",)
 
@@ -103,21 +118,28 @@ def test_every_key_of_the_sim_env_is_in_the_table_with_its_shape_and_type(sim):
     env, sizes = sim
     emitted = env_specs(env)
     assert_documented(emitted, sizes, "the sim env")
+    with_taxels = env_specs(make_env(taxels=True))
+    assert_documented(with_taxels, sizes, "the sim env with taxels")
+    assert set(with_taxels) - set(emitted) == TAXEL_ROWS, "the taxel rows are what taxels add"
     # and every row the table attributes to the env is one the env emits
     for k in TABLE:
         if k[0] in ENV_GROUPS:
-            assert k in emitted, f"the table lists {k} for the env, which the sim env lacks"
+            assert k in with_taxels, f"the table lists {k} for the env, which the sim env lacks"
 
 
 def test_grasp_env_specs_shared_with_the_hardware_env_match_the_table(sim):
     _, sizes = sim
-    specs = grasp_env_specs(sizes["W"], sizes["F"], sizes["J"], 0.5, 3.0, 15.0, torch.float32)
-    out = {}
-    for name in ("observation_spec", "done_spec"):
-        out.update(leaves(specs[name]))
-    out[("action",)] = specs["action_spec"]
-    out[("reward",)] = specs["reward_spec"]
-    assert_documented(out, sizes, "grasp_env_specs")
+    for slip in (False, True):
+        specs = grasp_env_specs(
+            sizes["W"], sizes["F"], sizes["J"], 0.5, 3.0, 15.0, torch.float32, slip=slip
+        )
+        out = {}
+        for name in ("observation_spec", "done_spec"):
+            out.update(leaves(specs[name]))
+        out[("action",)] = specs["action_spec"]
+        out[("reward",)] = specs["reward_spec"]
+        assert_documented(out, sizes, "grasp_env_specs")
+        assert (("tactile", "slip_velocity") in out) == slip
 
 
 def test_the_transforms_key_constants_are_the_tables_rows(sim):
