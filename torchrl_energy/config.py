@@ -139,6 +139,11 @@ class MethodConfig:
     force_scale: float = 10.0  # N
     state_scale: float = 0.001  # m: the observed-state costs' unit (object_/interaction_observed)
     height_goal: float = 0.2  # m above the start: object_observed maximises height towards it
+    # append the dissipated work P^D (J, from a taxel sensor's fingertip slip velocity) to the
+    # energy state (11 entries instead of 10): the model and the planner then run on it; needs
+    # an env that emits ("tactile", "slip_velocity"); energy_tactile / energy_observed only
+    dissipation: bool = False
+    dissipation_weight: float = 0.0  # cost of (P^D / energy_scale)^2 per step (> 0: dissipation)
 
 
 @dataclasses.dataclass
@@ -573,6 +578,15 @@ def validate(cfg: TrainConfig) -> None:
     _check(math.isfinite(me.gain), "method.gain", f"must be finite, got {me.gain}")
     _check(math.isfinite(me.height_goal) and me.height_goal > 0, "method.height_goal",
            f"must be a finite height > 0 m, got {me.height_goal}")  # fmt: skip
+    _check(math.isfinite(me.dissipation_weight) and me.dissipation_weight >= 0,
+           "method.dissipation_weight",
+           f"must be finite and >= 0, got {me.dissipation_weight}")  # fmt: skip
+    _check(me.dissipation_weight == 0 or me.dissipation, "method.dissipation_weight",
+           f"{me.dissipation_weight:g} weighs the dissipated work, which is in the energy state "
+           "only with method.dissipation=true: set it, or the weight to 0")  # fmt: skip
+    _check(not me.dissipation or me.name not in OBSERVED_METHODS, "method.dissipation",
+           f"extends the energy state, on which {me.name} does not plan (its state is the "
+           "observed object motion): use it with energy_tactile or energy_observed")  # fmt: skip
     mo = cfg.model
     _check(mo.iterations >= 0, "model.iterations", f"must be >= 0, got {mo.iterations}")
     _check(_pos(mo.learning_rate), "model.learning_rate", "must be a finite number > 0")

@@ -19,7 +19,14 @@ The object is a virtual energy container. Per control step (one window of ``W`` 
 * Theta (eq. 6): orientation of the grasp-centroid frame (rotation vector, world frame): x from the
   opposing fingertip (``opposing``, the thumb) to the mean of the others, y along the others' row
   (last to first; or world z cross x when there are only two), z = x cross y.
-* the energy state x = [P^A, P~^R, Theta] in R^10.
+* the energy state x = [P^A, P~^R, Theta] in R^10 (:data:`STATE_SIZE`).
+* optionally, dissipated work P^D in R^1: the energy friction dissipated at the contacts during
+  the step, measured from the fingertips' slip velocity (a taxel sensor's
+  ``("tactile", "slip_velocity")``), integrated at the sensor rate like P^A: the trapezoid rule
+  over sample pairs of the dissipated power sum_i |F_i . v_slip,i| (fingertips in contact; v_slip
+  is tangential, so F . v_slip = F_t . v_slip), the first pair again joining the previous
+  window's last sample. It extends the energy state to x = [P^A, P~^R, Theta, P^D] in R^11
+  (:data:`STATE_SIZE_DISSIPATION`; :func:`state_size`).
 
 Non-finite samples (a sensor fault) are replaced by zero and counted as no contact; the step is
 flagged (``fault``) and invalid, and nothing downstream sees a NaN. The same holds for a window the
@@ -27,7 +34,8 @@ abstraction cannot evaluate as given: a non-finite sample time (its window's tim
 the sample index, so the centroid fit stays finite), a non-finite observed orientation, or fewer
 than two fingertips where Theta comes from the fingertips (the frame is undefined: Theta = 0).
 
-Shapes: ``force``/``position`` ``[*B, W, F, 3]``, ``contact`` ``[*B, W, F]``, ``time`` ``[*B, W]``.
+Shapes: ``force``/``position``/``slip_velocity`` ``[*B, W, F, 3]``, ``contact`` ``[*B, W, F]``,
+``time`` ``[*B, W]``.
 """
 
 from __future__ import annotations
@@ -38,10 +46,16 @@ import math
 import torch
 
 __all__ = [
+    "DISSIPATION_INDEX",
+    "STATE_SIZE",
+    "STATE_SIZE_DISSIPATION",
+    "DissipationSummary",
     "EnergyConfig",
     "WindowSummary",
     "applied_work",
     "combine",
+    "combine_dissipation",
+    "dissipation_rate",
     "energy_state",
     "fit_centroid",
     "frame_orientation",
@@ -50,10 +64,20 @@ __all__ = [
     "rotation_matrix_to_vector",
     "sanitize",
     "sanitize_time",
+    "state_size",
+    "summarize_dissipation",
     "summarize_window",
 ]
 
 GRAVITY = 9.81
+STATE_SIZE = 10  # x = [P^A (3), P~^R (4), Theta (3)]
+STATE_SIZE_DISSIPATION = 11  # x = [P^A, P~^R, Theta, P^D (1)]
+DISSIPATION_INDEX = 10  # where P^D sits in the extended state (last)
+
+
+def state_size(dissipation: bool = False) -> int:
+    """Entries of the energy state: 10, or 11 with the dissipated work P^D appended."""
+    return STATE_SIZE_DISSIPATION if dissipation else STATE_SIZE
 
 
 @dataclasses.dataclass(frozen=True)
@@ -458,7 +482,105 @@ def mass_estimate(
 
 
 def energy_state(
-    applied_power: torch.Tensor, retained_power: torch.Tensor, orientation: torch.Tensor
+    applied_power: torch.Tensor,
+    retained_power: torch.Tensor,
+    orientation: torch.Tensor,
+    dissipated_power: torch.Tensor | None = None,
 ) -> torch.Tensor:
-    """x = [P^A (3), P~^R (4), Theta (3)]: ``[*B, 10]``."""
-    return torch.cat([applied_power, retained_power, orientation], -1)
+    """x = [P^A (3), P~^R (4), Theta (3)]: ``[*B, 10]``; with ``dissipated_power`` (P^D
+    ``[*B, 1]``) x = [P^A, P~^R, Theta, P^D]: ``[*B, 11]``."""
+    if dissipated_power is None:
+        return torch.cat([applied_power, retained_power, orientation], -1)
+    return torch.cat([applied_power, retained_power, orientation, dissipated_power], -1)
+
+
+def dissipation_rate(
+    force: torch.Tensor, slip_velocity: torch.Tensor, contact: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Power dissipated by friction at each sample, sum_i |F_i . v_slip,i| over the fingertips in
+    contact: ``([*B, W], fault [*B])``, W (watts).
+
+    ``force`` (N, on the object) and ``slip_velocity`` (m/s, the object surface relative to the
+    pad) ``[*B, W, F, 3]``, ``contact`` ``[*B, W, F]``. Since the slip velocity is tangential,
+    F . v_slip = F_t . v_slip; the absolute value makes each fingertip's share >= 0 whatever the
+    sign convention of the velocity. A fingertip sample with a non-finite force or slip velocity
+    counts as no contact (0 W) and sets ``fault``.
+    """
+    finite = torch.isfinite(force).all(-1) & torch.isfinite(slip_velocity).all(-1)  # [*B, W, F]
+    use = contact.bool() & finite
+    per_finger = (force * slip_velocity).sum(-1).abs()
+    rate = torch.where(use, per_finger, torch.zeros_like(per_finger)).sum(-1)
+    return rate, ~finite.flatten(-2).all(-1)
+
+
+@dataclasses.dataclass
+class DissipationSummary:
+    """What one window contributes to the dissipated work P^D (all ``[*B, ...]``).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_energy.energy import summarize_dissipation
+        >>> W, F = 5, 2  # two pads press 4 N each, the object slides 1 cm/s past them, mu = 0.5
+        >>> time = torch.linspace(0.0, 0.04, W)  # s
+        >>> force = torch.tensor([[4.0, 0.0, 2.0], [-4.0, 0.0, 2.0]]).expand(W, F, 3)  # N
+        >>> slip = torch.tensor([0.0, 0.0, -0.01]).expand(W, F, 3)  # m/s, against the friction
+        >>> d = summarize_dissipation(force, slip, torch.ones(W, F, dtype=torch.bool), time)
+        >>> d.last_rate  # W: 2 x mu F_n v = 2 x 0.5 x 4 N x 0.01 m/s
+        tensor([0.0400])
+        >>> d.inner  # J over the window's 4 sample pairs (40 ms)
+        tensor([0.0016])
+    """
+
+    inner: torch.Tensor  # [1] J over the window's own sample pairs
+    first_rate: torch.Tensor  # [1] W at the first sample
+    first_time: torch.Tensor  # [1] s (0 where not finite)
+    first_timed: torch.Tensor  # [1] the first sample's time is finite
+    last_rate: torch.Tensor  # [1] W at the last sample
+    last_time: torch.Tensor  # [1] s (0 where not finite)
+    last_timed: torch.Tensor  # [1] the last sample's time is finite
+    fault: torch.Tensor  # [] a non-finite force, slip velocity or time was masked
+
+
+def summarize_dissipation(
+    force: torch.Tensor, slip_velocity: torch.Tensor, contact: torch.Tensor, time: torch.Tensor
+) -> DissipationSummary:
+    """Per-window dissipation: the trapezoid rule on :func:`dissipation_rate` over the window's
+    sample pairs, and its ends for the pair that joins the next window.
+
+    A pair with a non-finite sample time contributes 0 (its duration is unknown); a non-finite
+    force or slip velocity counts as 0 W at that fingertip sample. Either sets ``fault``.
+    """
+    rate, fault = dissipation_rate(force, slip_velocity, contact)
+    timed = torch.isfinite(time)
+    t = torch.where(timed, time, torch.zeros_like(time))
+    pair = timed[..., 1:] & timed[..., :-1]
+    dt = torch.where(pair, t[..., 1:] - t[..., :-1], torch.zeros_like(t[..., 1:]))
+    inner = (0.5 * (rate[..., 1:] + rate[..., :-1]) * dt).sum(-1, keepdim=True)
+    return DissipationSummary(
+        inner=inner,
+        first_rate=rate[..., :1],
+        first_time=t[..., :1],
+        first_timed=timed[..., :1],
+        last_rate=rate[..., -1:],
+        last_time=t[..., -1:],
+        last_timed=timed[..., -1:],
+        fault=fault | ~timed.all(-1),
+    )
+
+
+def combine_dissipation(
+    cur: DissipationSummary,
+    prev_rate: torch.Tensor,
+    prev_time: torch.Tensor,
+    prev_timed: torch.Tensor,
+    has_prev: torch.Tensor,
+) -> torch.Tensor:
+    """P^D of a step, J: the window's own pairs plus the pair (previous window's last sample,
+    this one's first), as :func:`combine` does for P^A: ``[*B, 1]``, 0 where ``has_prev``
+    (``[*B]``) is False. ``prev_rate``, ``prev_time``, ``prev_timed``: ``[*B, 1]``.
+    """
+    both = prev_timed & cur.first_timed
+    dt = torch.where(both, cur.first_time - prev_time, torch.zeros_like(prev_time))
+    boundary = 0.5 * (prev_rate + cur.first_rate) * dt
+    hp = has_prev.unsqueeze(-1)
+    return torch.where(hp, cur.inner + boundary, torch.zeros_like(boundary))

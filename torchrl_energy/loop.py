@@ -122,12 +122,19 @@ class LearningRun:
         self.learning = cfg.method.name in LEARNING_METHODS
         m = cfg.method
         self.cost = MassFluctuationCost(
-            energy_scale=m.energy_scale, effort_weight=m.effort_weight, force_scale=m.force_scale
+            energy_scale=m.energy_scale,
+            effort_weight=m.effort_weight,
+            force_scale=m.force_scale,
+            dissipation_weight=m.dissipation_weight,
         )
         observed = m.name in OBSERVED_METHODS
         self.state_key = ("observed", "state") if observed else ("energy", "state")
+        energy = (EnergyObserved if m.name == "energy_observed" else EnergyAbstraction)(
+            dissipation=m.dissipation
+        )
         self.model = FourierGaussianModel(
-            state_dim=6 if observed else 10,
+            # the observed state [q - q_0, velocity], or the energy state (10, 11 with P^D)
+            state_dim=6 if observed else energy.state_size,
             num_features=cfg.model.num_features,
             seed=cfg.seed,
             spectral=cfg.model.spectral,
@@ -157,13 +164,14 @@ class LearningRun:
             initial_force=0.5 * (cfg.loop.random_force_min + cfg.loop.random_force_max),
             seed=cfg.seed, state_key=self.state_key, cost_terms=cost_terms,
         )  # fmt: skip
-        transforms = [EnergyObserved() if m.name == "energy_observed" else EnergyAbstraction()]
+        transforms = [energy]
         if m.name == "object_observed":
             transforms.append(ObjectObservedState())
         elif m.name == "interaction_observed":
             transforms.append(InteractionObservedState())
         base = make_base_env(cfg, seed=cfg.seed)
         _check_truth_available(base, m.name, cfg.env.name)
+        _check_slip_available(base, energy, cfg.env.name)
         _check_control_period(base, cfg.task.control_period, cfg.env.name)
         self.env = TransformedEnv(base, Compose(*transforms, self.cost, self.planner.primer()))
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000))
@@ -302,6 +310,9 @@ class LearningRun:
             "collect_s": round(collect_s, 3),
             "fit_s": round(fit.get("fit_s", 0.0), 3),
         }
+        dissipated = nxt.get(("energy", "dissipated_power"), None)
+        if dissipated is not None:  # method.dissipation: the trial's friction work, J
+            row["dissipated_energy"] = round(float(dissipated.double().sum()), 6)
         return row
 
     # --- run, checkpoint, resume ---
@@ -445,6 +456,17 @@ def _check_truth_available(env: EnvBase, method: str, env_name: str) -> None:
         )
 
 
+def _check_slip_available(env: EnvBase, energy: EnergyAbstraction, env_name: str) -> None:
+    """method.dissipation integrates the fingertips' slip velocity, which a taxel sensor gives."""
+    if energy.dissipation and energy.slip_key not in env.observation_spec.keys(True, True):
+        env.close()
+        raise ConfigError(
+            f"config field 'method.dissipation': the dissipated work needs {energy.slip_key!r} "
+            f"(the fingertips' slip velocity, m/s), which env {env_name!r} does not emit: use an "
+            "env with a taxel sensor, or method.dissipation=false"
+        )
+
+
 def _check_control_period(env: EnvBase, period: float, env_name: str) -> None:
     """The loop counts time in ``task.control_period``; the env steps in its own period."""
     actual = getattr(env, "control_period", None)
@@ -537,12 +559,14 @@ def _upgraded_identity(identity: dict) -> dict:
 
 def _comparable(identity: dict) -> dict:
     """A checkpoint's identity without the fields a resume may change."""
-    from torchrl_energy.config import ModelConfig
+    from torchrl_energy.config import MethodConfig, ModelConfig
 
     identity = _upgraded_identity(identity)
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in identity.items()}
     if isinstance(out.get("model"), dict):  # model fields added since: their defaults then
         out["model"] = {**dataclasses.asdict(ModelConfig()), **out["model"]}
+    if isinstance(out.get("method"), dict):  # method fields added since (dissipation): the same
+        out["method"] = {**dataclasses.asdict(MethodConfig()), **out["method"]}
     for name in RESUMABLE:
         group, field = name.split(".")
         out.get(group, {}).pop(field, None)

@@ -206,6 +206,13 @@ class FourierGaussianModel(TensorDictModuleBase):
         x = td.get(self.state_key).to(self.dtype)
         u = td.get(self.action_key).to(self.dtype)
         xn = td.get(self.next_state_key).to(self.dtype)
+        if x.shape[-1] != self.state_dim or xn.shape[-1] != self.state_dim:
+            raise ValueError(
+                f"the model has state_dim={self.state_dim}, the data's {self.state_key} has "
+                f"{x.shape[-1]} entries and {self.next_state_key} {xn.shape[-1]}: build the model "
+                "with the state's size (the energy state has 10, 11 with the dissipated work of "
+                "EnergyAbstraction(dissipation=True))"
+            )
         z = torch.cat([x, u], -1).reshape(-1, self.in_dim)
         y = (xn - x).reshape(-1, self.state_dim)
         bad = ~(torch.isfinite(z).all(-1) & torch.isfinite(y).all(-1))

@@ -7,8 +7,9 @@ of u comes from the nominal motion at the imagined time, and the state propagate
 predicted mean. The reward is minus the expected mass-fluctuation cost of the predicted Gaussian
 (mean and diagonal variance) against the planning step's mass reference.
 
-State keys: ``("energy", "state")`` [10], ``("energy", "mass_reference")`` [1], ``"time"`` [1]
-(seconds, the end of the last control period).
+State keys: ``("energy", "state")`` [D] (the model's ``state_dim``: 10, or 11 with the
+dissipated work), ``("energy", "mass_reference")`` [1], ``"time"`` [1] (seconds, the end of the
+last control period).
 """
 
 from __future__ import annotations
@@ -105,10 +106,12 @@ class EnergyModelEnv(ModelBasedEnvBase):
         step = _ImaginedStep(model, motion, cost, control_period, f_min, f_max)
         super().__init__(step, device="cpu", batch_size=torch.Size([]))
         self.force_bounds = force_bounds
+        self.state_dim = model.state_dim
         self.dtype_ = dtype
         self.observation_spec = Composite(
             energy=Composite(
-                state=Unbounded((10,), dtype=dtype), mass_reference=Unbounded((1,), dtype=dtype)
+                state=Unbounded((model.state_dim,), dtype=dtype),
+                mass_reference=Unbounded((1,), dtype=dtype),
             ),
             time=Unbounded((1,), dtype=dtype),
         )
@@ -125,7 +128,7 @@ class EnergyModelEnv(ModelBasedEnvBase):
         out = TensorDict(
             {
                 "energy": {
-                    "state": torch.zeros(*batch, 10, dtype=self.dtype_),
+                    "state": torch.zeros(*batch, self.state_dim, dtype=self.dtype_),
                     "mass_reference": torch.zeros(*batch, 1, dtype=self.dtype_),
                 },
                 "time": torch.zeros(*batch, 1, dtype=self.dtype_),

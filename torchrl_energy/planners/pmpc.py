@@ -49,7 +49,7 @@ from torchrl.envs.transforms import TensorDictPrimer
 
 from torchrl_energy.models.fourier import FourierGaussianModel
 from torchrl_energy.motion import NominalMotion
-from torchrl_energy.transforms import MassFluctuationCost, residual_vector
+from torchrl_energy.transforms import MassFluctuationCost
 
 __all__ = ["PMPC"]
 
@@ -276,9 +276,8 @@ class PMPC(TensorDictModuleBase):
 
     def _terms(self, m_ref: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(C [*B, J, D], b [*B, J]) of the per-step cost sum_j (C_j x - b_j)^2."""
-        if self.cost_terms is None:
-            c = residual_vector(m_ref)
-            return c.unsqueeze(-2), torch.zeros_like(c[..., :1])
+        if self.cost_terms is None:  # the residual (and the dissipation, if weighted)
+            return self.cost.terms(m_ref, self.model.state_dim)
         return self.cost_terms(m_ref)
 
     def _prepare(self, x0, m_ref, velocity, weights) -> dict:

@@ -7,6 +7,10 @@
 same results: what a step needs from the previous one is carried *in the tensordict* under
 ``("energy", "carry", ...)`` (the ``RewardSum`` pattern), never on the transform object.
 
+``dissipation=True`` adds the dissipated work P^D (``DISSIPATION_KEYS``) from a taxel sensor's
+``("tactile", "slip_velocity")`` and appends it to the energy state (11 entries instead of 10);
+off, every output and spec is what it is without the option, to the bit.
+
 Online, an observation's energy uses the previous observation's window end; at a reset there is
 none, so the powers are 0 and the step is invalid. Offline, ``forward`` takes a tensordict with a
 time dimension (``time_dim``, default the last batch dim; dim names are lost in replay-buffer
@@ -25,14 +29,19 @@ from torchrl.envs.transforms import Transform
 from torchrl.envs.transforms.utils import _get_reset
 
 from torchrl_energy.energy import (
+    DissipationSummary,
     EnergyConfig,
     WindowSummary,
     combine,
+    combine_dissipation,
     energy_state,
     quaternion_to_rotation_vector,
+    state_size,
+    summarize_dissipation,
     summarize_window,
 )
 from torchrl_energy.transforms._common import (
+    MissingKeyError,
     episode_starts,
     key,
     require,
@@ -40,7 +49,14 @@ from torchrl_energy.transforms._common import (
     time_last,
 )
 
-__all__ = ["ENERGY_CARRY_KEYS", "ENERGY_KEYS", "EnergyAbstraction", "EnergyObserved"]
+__all__ = [
+    "DISSIPATION_CARRY_KEYS",
+    "DISSIPATION_KEYS",
+    "ENERGY_CARRY_KEYS",
+    "ENERGY_KEYS",
+    "EnergyAbstraction",
+    "EnergyObserved",
+]
 
 # outputs under the prefix, with their trailing shapes (units: docs/ARCHITECTURE.md)
 ENERGY_KEYS = {
@@ -64,7 +80,21 @@ ENERGY_CARRY_KEYS = {
     "num": (1,),
     "den": (1,),
 }
+# with dissipation=True: these outputs as well (and "state" gets 11 entries), and this carry
+DISSIPATION_KEYS = {
+    "dissipated_power": (1,),  # P^D, J per step: friction work at the contacts
+}
+DISSIPATION_CARRY_KEYS = {
+    "dissipation": (1,),  # W, the last sample's dissipated power
+    "dissipation_time": (1,),  # s, the last sample's time (0 where not finite)
+    "dissipation_timed": (1,),  # bool, that time is finite
+}
 _BOOL_KEYS = ("valid", "fault")
+_BOOL_CARRY_KEYS = ("contact", "steady", "has", "dissipation_timed")
+SLIP_HINT = (
+    "[*B, W, F, 3] m/s (the fingertips' slip velocity, which dissipation=True integrates: "
+    "use an env with a taxel sensor that emits it, or dissipation=False)"
+)
 
 
 def _float64(x: torch.Tensor) -> torch.Tensor:
@@ -81,6 +111,15 @@ class EnergyAbstraction(Transform):
         prefix: where the outputs go (``("energy", name)`` by default).
         time_dim: the time dimension of offline input (``forward``).
         done_key: the done flag used offline to find episode starts.
+        dissipation: also write ``dissipated_power`` [1] (P^D, J: the energy friction dissipated
+            at the contacts during the step, integrated at the sensor rate like P^A: the
+            trapezoid rule on sum_i |F_i . v_slip,i| over the fingertips in contact, the first
+            sample pair joining the previous window's last sample) and append it to the state,
+            ``state`` [11] (x = [P^A, P~^R, Theta, P^D]). Needs ``slip_key``. Off (the default),
+            nothing differs from a transform without the option.
+        slip_key: the fingertips' slip velocity, ``[*B, W, F, 3]`` m/s, world frame (the object
+            surface relative to each pad, force-weighted over the pad; a taxel sensor's), read
+            only with ``dissipation=True``.
 
     Writes ``applied_power`` [3] (P^A, J), ``retained_power`` [4] (P~^R, J/kg), ``orientation``
     [3] (Theta, rad), ``mass`` [1] (m~, kg, 0 where invalid), ``valid`` [1], ``fault`` [1] (the
@@ -90,8 +129,10 @@ class EnergyAbstraction(Transform):
     the episode over its valid steps, sum(1^T P^A 1^T P~^R) / sum((1^T P~^R)^2); 0 until the first
     valid step).
 
-    A missing input key raises a ``KeyError`` naming it; offline input without a time dimension
-    raises a ``ValueError`` naming the expected batch shape ``[*B, T]``.
+    A missing input key raises a ``KeyError`` naming it (the slip velocity with
+    ``dissipation=True``: and the fix, a taxel sensor); offline input without a time dimension
+    raises a ``ValueError`` naming the expected batch shape ``[*B, T]``. A non-finite slip
+    velocity is masked like a non-finite force: 0 W there, ``fault`` set, the step invalid.
 
     Examples:
         A 0.5 kg object lifted at 0.1 m/s by three fingertips that carry its weight, as a stored
@@ -125,6 +166,22 @@ class EnergyAbstraction(Transform):
         >>> out["next", "energy", "state"].shape  # x = [P^A, P~^R, Theta]
         torch.Size([5, 10])
 
+        With a taxel sensor's slip velocity: the object slides down at 1 cm/s past pads that
+        press with 4 N each against friction mu = 0.5 (friction 2 N, up, on each pad), so each
+        control step of 0.1 s dissipates 3 x 2 N x 0.01 m/s x 0.1 s = 6 mJ:
+
+        >>> slip = torch.zeros_like(position)
+        >>> slip[..., 2] = -0.01  # m/s, the object surface relative to each pad
+        >>> force[..., 2] = 2.0  # N, mu x 4 N (the normal part does no work on the slip)
+        >>> win["slip_velocity"], win["force"] = slip, force
+        >>> traj["tactile"] = {k: v[:-1] for k, v in win.items()}
+        >>> traj["next", "tactile"] = {k: v[1:] for k, v in win.items()}
+        >>> out = EnergyAbstraction(dissipation=True)(traj)
+        >>> out["next", "energy", "dissipated_power"].squeeze(-1)  # P^D, J per step
+        tensor([0.0060, 0.0060, 0.0060, 0.0060, 0.0060])
+        >>> out["next", "energy", "state"].shape  # x = [P^A, P~^R, Theta, P^D]
+        torch.Size([5, 11])
+
         Online: ``TransformedEnv(env, EnergyAbstraction())`` on any env emitting the tactile keys.
     """
 
@@ -138,6 +195,8 @@ class EnergyAbstraction(Transform):
         prefix: NestedKey = "energy",
         time_dim: int = -1,
         done_key: NestedKey = "done",
+        dissipation: bool = False,
+        slip_key: NestedKey = ("tactile", "slip_velocity"),
     ):
         self.cfg = config or EnergyConfig()
         self.force_key, self.position_key = force_key, position_key
@@ -145,8 +204,15 @@ class EnergyAbstraction(Transform):
         self.prefix = prefix
         self.time_dim = time_dim
         self.done_key = done_key
-        in_keys = self._input_keys()
-        out_keys = [key(prefix, k) for k in ENERGY_KEYS]
+        self.dissipation = bool(dissipation)
+        self.slip_key = slip_key
+        self.state_size = state_size(self.dissipation)
+        self.energy_keys = dict(ENERGY_KEYS)  # this transform's outputs and trailing shapes
+        if self.dissipation:
+            self.energy_keys["state"] = (self.state_size,)
+            self.energy_keys.update(DISSIPATION_KEYS)
+        in_keys = self._input_keys() + ([slip_key] if self.dissipation else [])
+        out_keys = [key(prefix, k) for k in self.energy_keys]
         super().__init__(in_keys=in_keys, out_keys=out_keys)
 
     # --- inputs (overridden by the observed-state variant) ---
@@ -167,6 +233,23 @@ class EnergyAbstraction(Transform):
             self.cfg,
         )
 
+    def _window(self, td: TensorDictBase) -> tuple[WindowSummary, DissipationSummary | None]:
+        """The window's summary and, with ``dissipation``, its dissipation summary (whose
+        non-finite samples flag the step as the summary's own do)."""
+        cur = self._summarize(td)
+        if not self.dissipation:
+            return cur, None
+        slip = self._get(td, self.slip_key, SLIP_HINT)
+        dis = summarize_dissipation(
+            self._get(td, self.force_key, "[*B, W, F, 3]").double(),
+            slip.double(),
+            self._get(td, self.contact_key, "[*B, W, F]"),
+            self._get(td, self.time_key, "[*B, W]").double(),
+        )
+        cur.fault = cur.fault | dis.fault
+        cur.steady = cur.steady & ~dis.fault
+        return cur, dis
+
     def _n_fingers(self, spec: Composite) -> int:
         return spec[self.force_key].shape[-2]
 
@@ -174,20 +257,29 @@ class EnergyAbstraction(Transform):
     def _carry_key(self, name: str) -> tuple[str, ...]:
         return key(self.prefix, "carry", name)
 
-    def _carry_names(self) -> tuple[str, ...]:
-        return tuple(ENERGY_CARRY_KEYS)
+    def _carry_tails(self) -> dict[str, tuple]:
+        if not self.dissipation:
+            return ENERGY_CARRY_KEYS
+        return {**ENERGY_CARRY_KEYS, **DISSIPATION_CARRY_KEYS}
 
-    def _read_carry(self, td: TensorDictBase, cur: WindowSummary) -> dict[str, torch.Tensor]:
+    def _carry_names(self) -> tuple[str, ...]:
+        return tuple(self._carry_tails())
+
+    def _read_carry(
+        self, td: TensorDictBase, cur: WindowSummary, dis: DissipationSummary | None = None
+    ) -> dict[str, torch.Tensor]:
         if td.get(self._carry_key("has"), None) is None:  # no previous step known
-            carry = self._new_carry(cur)
+            carry = self._new_carry(cur, dis)
             carry["has"] = torch.zeros_like(carry["has"])
             return carry
         return {n: td.get(self._carry_key(n)) for n in self._carry_names()}
 
     @staticmethod
-    def _new_carry(cur: WindowSummary) -> dict[str, torch.Tensor]:
+    def _new_carry(
+        cur: WindowSummary, dis: DissipationSummary | None = None
+    ) -> dict[str, torch.Tensor]:
         zeros = torch.zeros_like(cur.retained[..., :1])
-        return {
+        carry = {
             "force": cur.last_force,
             "position": cur.last_position,
             "contact": cur.last_contact,
@@ -197,10 +289,18 @@ class EnergyAbstraction(Transform):
             "num": zeros,
             "den": zeros,
         }
+        if dis is not None:
+            carry["dissipation"] = dis.last_rate
+            carry["dissipation_time"] = dis.last_time
+            carry["dissipation_timed"] = dis.last_timed
+        return carry
 
     # --- the computation shared by the online and offline paths ---
     def _evaluate(
-        self, cur: WindowSummary, prev: dict[str, torch.Tensor]
+        self,
+        cur: WindowSummary,
+        prev: dict[str, torch.Tensor],
+        dis: DissipationSummary | None = None,
     ) -> tuple[dict[str, torch.Tensor], dict[str, torch.Tensor]]:
         """Outputs of a step and the carry it leaves."""
         has = prev["has"].squeeze(-1)
@@ -219,6 +319,11 @@ class EnergyAbstraction(Transform):
         num = torch.where(has.unsqueeze(-1), prev["num"], zero) + torch.where(valid, a * r, zero)
         den = torch.where(has.unsqueeze(-1), prev["den"], zero) + torch.where(valid, r * r, zero)
         reference = torch.where(den > 0, num / torch.where(den > 0, den, 1.0), zero)
+        pd = None
+        if dis is not None:
+            pd = combine_dissipation(
+                dis, prev["dissipation"], prev["dissipation_time"], prev["dissipation_timed"], has
+            )
         out = {
             "applied_power": pa,
             "retained_power": pr,
@@ -226,10 +331,12 @@ class EnergyAbstraction(Transform):
             "mass": mass,
             "valid": valid,
             "fault": cur.fault.unsqueeze(-1),
-            "state": energy_state(pa, pr, cur.orientation),
+            "state": energy_state(pa, pr, cur.orientation, pd),
             "mass_reference": reference,
         }
-        carry = self._new_carry(cur)
+        if pd is not None:
+            out["dissipated_power"] = pd
+        carry = self._new_carry(cur, dis)
         carry["num"], carry["den"] = num, den
         return out, carry
 
@@ -246,21 +353,21 @@ class EnergyAbstraction(Transform):
 
     # --- online ---
     def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
-        cur = self._summarize(next_tensordict)
-        out, carry = self._evaluate(cur, self._read_carry(tensordict, cur))
+        cur, dis = self._window(next_tensordict)
+        out, carry = self._evaluate(cur, self._read_carry(tensordict, cur, dis), dis)
         return self._write(next_tensordict, out, carry)
 
     def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase):
-        cur = self._summarize(tensordict_reset)
-        fresh = self._new_carry(cur)
+        cur, dis = self._window(tensordict_reset)
+        fresh = self._new_carry(cur, dis)
         fresh["has"] = torch.zeros_like(fresh["has"])
-        out, carry = self._evaluate(cur, fresh)
+        out, carry = self._evaluate(cur, fresh, dis)
         carry["has"] = torch.ones_like(carry["has"])
         reset = _get_reset(self.parent.reset_keys[0], tensordict) if self.parent else None
         known = tensordict.get(self._carry_key("has"), None) is not None
         if reset is not None and known and not reset.all():
             # partial reset: the envs that were not reset keep their energy and carry
-            for group, names in ((out, ENERGY_KEYS), (carry, self._carry_names())):
+            for group, names in ((out, self.energy_keys), (carry, self._carry_names())):
                 for name in names:
                     k = key(self.prefix, name) if group is out else self._carry_key(name)
                     old = tensordict.get(k, None)
@@ -274,16 +381,16 @@ class EnergyAbstraction(Transform):
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         td, dim = time_last(tensordict, self.time_dim, type(self).__name__)
         nxt = self._get(td, "next", "(the step's next entries)")
-        s_root, s_next = self._summarize(td), self._summarize(nxt)
+        (s_root, d_root), (s_next, d_next) = self._window(td), self._window(nxt)
         t_len = td.batch_size[-1]
         starts = episode_starts(td, self.done_key)  # [*B, T]
         # the reset observations (no previous window)
-        fresh = self._new_carry(s_root)
+        fresh = self._new_carry(s_root, d_root)
         fresh["has"] = torch.zeros_like(fresh["has"])
-        out_reset, _ = self._evaluate(s_root, fresh)
+        out_reset, _ = self._evaluate(s_root, fresh, d_root)
         # next[t] follows root[t]; sums of the mass reference run over each episode
-        prev = self._new_carry(s_root)
-        out_next, _ = self._evaluate(s_next, prev)
+        prev = self._new_carry(s_root, d_root)
+        out_next, _ = self._evaluate(s_next, prev, d_next)
         a = out_next["applied_power"].sum(-1, keepdim=True)
         r = out_next["retained_power"].sum(-1, keepdim=True)
         v = out_next["valid"]
@@ -311,7 +418,12 @@ class EnergyAbstraction(Transform):
         f = self._n_fingers(observation_spec)
         dtype = observation_spec[self.force_key].dtype
         shape = observation_spec.shape
-        for name, tail in ENERGY_KEYS.items():
+        if self.dissipation and self.slip_key not in observation_spec.keys(True, True):
+            raise MissingKeyError(
+                f"{type(self).__name__}(dissipation=True) needs the key {self.slip_key!r} "
+                f"{SLIP_HINT}, which the env's observation spec lacks"
+            )
+        for name, tail in self.energy_keys.items():
             observation_spec[key(self.prefix, name)] = (
                 Binary(n=1, shape=shape + tail, dtype=torch.bool)
                 if name in _BOOL_KEYS
@@ -336,13 +448,15 @@ class EnergyAbstraction(Transform):
         return input_spec
 
     def _carry_specs(self, shape, f: int, dtype) -> dict:
+        tails = self._carry_tails()
+
         def tail(name: str) -> tuple[int, ...]:
-            return tuple(f if d == "F" else d for d in ENERGY_CARRY_KEYS[name])
+            return tuple(f if d == "F" else d for d in tails[name])
 
         specs = {}
-        for name in ENERGY_CARRY_KEYS:
+        for name in tails:
             t = tail(name)
-            if name in ("contact", "steady", "has"):
+            if name in _BOOL_CARRY_KEYS:
                 specs[name] = Binary(n=t[-1], shape=shape + t, dtype=torch.bool)
             else:
                 specs[name] = Unbounded(shape=shape + t, dtype=torch.float64)
