@@ -1,12 +1,14 @@
 # torchrl-energy train: learn grasp-force control from scratch (the paper's iterative MBRL).
 # Select groups and override fields on the command line, e.g.
 #   torchrl-energy train task=yrotate_500g method=energy_tactile planner=gradient seed=3 loop.trials=15
+#   torchrl-energy train algo=ppo algo.budget_s=5000     # model-free PPO on the same reward
 defaults:
   - env: sim
   - task: zlift_900g
   - method: energy_tactile
   - model: fourier
   - planner: cem
+  - algo: mbrl
   - _self_
 
 seed: 0

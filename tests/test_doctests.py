@@ -36,6 +36,8 @@ NO_EXAMPLE = {
     "directory): minutes, not a doctest; tests/test_loop.py runs it",
     "torchrl_energy.parallel.SleepingParallelEnv": "starts worker processes around simulated "
     "hands (seconds, both cores); tests/test_env.py and test_transforms.py run it",
+    "torchrl_energy.rl.ppo.PPORun": "a whole PPO run (a simulated hand, iterations, a run "
+    "directory); tests/test_rl.py runs it, examples/ppo_energy_reward.py shows the pieces",
 }
 # the recipe schema's dataclasses are documented field by field in recipes/ and validated by
 # config.validate(); a class of this module that is not a dataclass still needs an example

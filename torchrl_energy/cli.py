@@ -3,12 +3,15 @@
     torchrl-energy train [group=choice ...] [field=value ...]   # e.g. task=yrotate_500g seed=3
     torchrl-energy train resume=runs/zlift_900g_energy_tactile_seed0
     torchrl-energy sweep task=zlift_900g,yrotate_900g seed=0,1,2 [hydra/launcher=submitit_slurm]
+    torchrl-energy train algo=ppo [algo.budget_s=5000 ...]       # model-free PPO, same reward
     torchrl-energy eval RUN_DIR [--trials 3]                     # learned controller, no learning
+    torchrl-energy distill RUN_DIR [--out PT] [--dagger N]       # the planner cloned into an MLP
+    torchrl-energy eval RUN_DIR --policy distilled               # ... run it
     torchrl-energy plot RUN_DIR [RUN_DIR ...] [--out PNG]        # overlay runs (median, IQR)
     torchrl-energy serve sim|replay [...]                        # a hand server (--help)
 
-Recipes live in ``recipes/`` (groups env, task, method, model, planner); ``torchrl-energy train
---help-recipes`` lists the choices.
+Recipes live in ``recipes/`` (groups env, task, method, model, planner, algo);
+``torchrl-energy train --help-recipes`` lists the choices.
 """
 
 from __future__ import annotations
@@ -25,11 +28,13 @@ SERVER_MODULE = "envs.hardware.server"
 TRAIN_HELP = """usage: torchrl-energy train [group=choice ...] [field=value ...]
        torchrl-energy train resume=RUN_DIR [loop.trials=N] [log.FIELD=VALUE ...]
 
-Learn grasp-force control from scratch (random trials first, then the learned model and pMPC,
-refit after every trial). Writes <out_dir>/<run_name>/: metrics.jsonl, learning.png,
-recording.rrd, config.yaml, checkpoint.pt. A resumed run keeps its saved configuration; a
-larger loop.trials extends it. Fields: env.*, task.*, method.*, model.*, planner.*, loop.*,
-log.*, seed, out_dir, run_name (see recipes/train.yaml). Recipe groups and their choices:"""
+Learn grasp-force control from scratch (algo=mbrl, the default: random trials first, then the
+learned model and pMPC, refit after every trial; algo=ppo: torchrl's PPO on the same cost, the
+budget algo.budget_s s of interaction). Writes <out_dir>/<run_name>/: metrics.jsonl,
+learning.png, recording.rrd, config.yaml, checkpoint.pt. A resumed run keeps its saved
+configuration; a larger loop.trials (algo.budget_s) extends it. Fields: env.*, task.*, method.*,
+model.*, planner.*, algo.*, loop.*, log.*, seed, out_dir, run_name (see recipes/train.yaml).
+Recipe groups and their choices:"""
 
 
 def _train(overrides: list[str]) -> int:
@@ -62,6 +67,15 @@ def _eval(argv: list[str]) -> int:
     p = argparse.ArgumentParser(prog="torchrl-energy eval")
     p.add_argument("run_dir")
     p.add_argument("--trials", type=int, default=3)
+    p.add_argument("--policy", choices=("run", "distilled"), default="run",
+                   help="run: the run's own controller (the planner, or a PPO run's actor, "
+                   "deterministic); distilled: the policy `torchrl-energy distill` "
+                   "wrote")  # fmt: skip
+    p.add_argument(
+        "--distilled",
+        default=None,
+        help="the distilled policy file (default: RUN_DIR/distilled.pt)",
+    )
     p.add_argument("overrides", nargs="*", metavar="FIELD=VALUE",
                    help="task.* / env.* fields to evaluate on (task.object.mass=0.5)")  # fmt: skip
     args = p.parse_intermixed_args(argv)
@@ -73,6 +87,8 @@ def _eval(argv: list[str]) -> int:
     except ConfigError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
+    if args.policy == "distilled" or saved.algo.name != "mbrl":
+        return _eval_force_policy(args, cfg)
     saved.resume = cfg.resume = args.run_dir
     # the env (object, motion) is the overridden condition's; the checkpoint is checked against
     # the configuration that wrote it
@@ -101,6 +117,80 @@ def _eval(argv: list[str]) -> int:
             "mass_estimate_final": round(ref, 4),
             **truth_metrics(nxt, ref),  # only what the env could measure
         }))  # fmt: skip
+    return 0
+
+
+def _eval_force_policy(args, cfg) -> int:
+    """eval of a force-control policy: a distilled one, or a PPO run's actor."""
+    from torchrl_energy.errors import CheckpointError, ConfigError
+    from torchrl_energy.rl.control import evaluate, make_rl_env
+
+    steps = int(round(cfg.task.duration / cfg.task.control_period))
+    try:
+        if args.policy == "distilled":
+            from torchrl_energy.rl.distill import load_distilled, make_distilled_env
+
+            policy, meta = load_distilled(args.distilled or Path(args.run_dir))
+            env = make_distilled_env(cfg, meta)
+        else:
+            from torchrl_energy.rl.ppo import load_actor
+
+            env = make_rl_env(cfg, num_envs=1, parallel=False)
+            policy = load_actor(args.run_dir, env)
+    except (ConfigError, CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    for row in evaluate(env, policy, args.trials, steps, cfg.task.control_period):
+        print(json.dumps(row))
+    env.close()
+    return 0
+
+
+def _distill(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(
+        prog="torchrl-energy distill",
+        description="Clone a finished learning run's planner into a small MLP policy "
+        "(TensorDictModule) and measure both on one core; writes RUN_DIR/distilled.pt",
+    )
+    p.add_argument("run_dir")
+    p.add_argument("--out", default=None, help="the policy file (default: RUN_DIR/distilled.pt)")
+    p.add_argument("--labels", choices=("planner", "recorded"), default="planner",
+                   help="planner: the run's final planner's F* on every recorded state; "
+                   "recorded: the F* the planner chose during the run")  # fmt: skip
+    p.add_argument(
+        "--dagger",
+        type=int,
+        default=0,
+        help="rounds of DAgger: the policy drives, the planner labels what it visits",
+    )
+    p.add_argument("--dagger-trials", type=int, default=1, help="trials per DAgger round")
+    p.add_argument("--epochs", type=int, default=300)
+    p.add_argument("--hidden", default="64,64", help="hidden layer widths (64,64)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-latency", action="store_true", help="skip the latency comparison")
+    args = p.parse_args(argv)
+    from torchrl_energy.errors import CheckpointError, ConfigError
+    from torchrl_energy.rl.distill import compare_latency, distill
+
+    hidden = tuple(int(h) for h in args.hidden.split(",") if h)
+    echo = lambda m: print(m, file=sys.stderr)  # noqa: E731 - the JSON line goes to stdout
+    try:
+        path, meta = distill(args.run_dir, out=args.out, hidden=hidden, epochs=args.epochs,
+                             labels=args.labels, dagger=args.dagger,
+                             dagger_trials=args.dagger_trials, seed=args.seed,
+                             echo=echo)  # fmt: skip
+    except (ConfigError, CheckpointError) as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    out = {"policy": str(path), "labels": meta["labels"], "dagger": meta["dagger"],
+           **{k: v for k, v in meta["stats"].items()}}  # fmt: skip
+    if not args.no_latency:
+        lat = compare_latency(args.run_dir, path)
+        out.update(distilled_p50_ms=lat["distilled"]["p50_ms"],
+                   distilled_p99_ms=lat["distilled"]["p99_ms"],
+                   planner_p50_ms=lat["planner"]["p50_ms"], planner_p99_ms=lat["planner"]["p99_ms"],
+                   latency_ratio_p50=lat["ratio_p50"])  # fmt: skip
+    print(json.dumps(out))
     return 0
 
 
@@ -151,12 +241,14 @@ def main(argv: list[str] | None = None) -> int:
         return _eval(rest)
     if cmd == "plot":
         return _plot(rest)
+    if cmd == "distill":
+        return _distill(rest)
     if cmd == "serve":
         # by name, as env.factory: this package never imports an env implementation
         import importlib
 
         return importlib.import_module(SERVER_MODULE).main(rest)
-    print(f"error: unknown command {cmd!r}; use train, sweep, eval, plot or serve",
+    print(f"error: unknown command {cmd!r}; use train, sweep, eval, distill, plot or serve",
           file=sys.stderr)  # fmt: skip
     return 2
 

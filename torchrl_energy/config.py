@@ -20,6 +20,7 @@ from omegaconf.errors import OmegaConfBaseException
 from torchrl_energy.errors import ConfigError
 
 __all__ = [
+    "AlgoConfig",
     "ConfigError",
     "EnvConfig",
     "LoopConfig",
@@ -193,6 +194,41 @@ class LoopConfig:
     loss_floor_margin: float = 0.2
 
 
+ALGOS = ("mbrl", "ppo")
+# the methods whose cost is the energy reward (a model-free agent learns on the reward alone)
+ENERGY_METHODS = ("energy_tactile", "energy_observed")
+
+
+@dataclasses.dataclass
+class AlgoConfig:
+    """How a run learns. ``mbrl``: the learning loop (world model and pMPC, refit after every
+    trial; budget ``loop.*``). ``ppo``: torchrl's ``ClipPPOLoss`` and ``GAE`` on the method's
+    cost as the reward, the policy choosing F* alone (``torchrl_energy.rl``); the fields below."""
+
+    name: str = "mbrl"  # mbrl | ppo
+    budget_s: float = 2500.0  # s of simulated interaction, all envs together
+    budget_frames: int | None = None  # control steps instead of budget_s (wins when set)
+    num_envs: int = 1  # envs stepped together (SerialEnv, or one process each with parallel)
+    parallel: bool = False
+    frames_per_env: int | None = None  # steps per env per iteration; null: one trial's
+    history: int = 4  # energy states in the observation (CatFrames)
+    hidden: list[int] = dataclasses.field(default_factory=lambda: [64, 64])
+    lr: float = 3e-4
+    epochs: int = 10  # passes over each batch
+    minibatch: int = 64
+    gamma: float = 0.99
+    lmbda: float = 0.95
+    clip_epsilon: float = 0.2
+    entropy_coeff: float = 1e-3
+    critic_coeff: float = 1.0
+    max_grad_norm: float = 0.5
+    init_std: float = 0.5  # the policy's initial spread (pre-tanh), requested force in [-1, 1]
+    reward_scale: float = 0.1  # the loss sees reward x this (the reward logged is the cost's)
+    # cost per step the trial still had when the object is lost; null: the effort of
+    # planner.force_max (a loss is never cheaper than squeezing hardest to the end)
+    loss_penalty: float | None = None
+
+
 @dataclasses.dataclass
 class LogConfig:
     rerun: bool = True
@@ -208,6 +244,7 @@ class TrainConfig:
     method: MethodConfig = dataclasses.field(default_factory=MethodConfig)
     model: ModelConfig = dataclasses.field(default_factory=ModelConfig)
     planner: PlannerConfig = dataclasses.field(default_factory=PlannerConfig)
+    algo: AlgoConfig = dataclasses.field(default_factory=AlgoConfig)
     loop: LoopConfig = dataclasses.field(default_factory=LoopConfig)
     log: LogConfig = dataclasses.field(default_factory=LogConfig)
     seed: int = 0
@@ -370,12 +407,13 @@ def default_run_name(cfg: TrainConfig, overrides: list[str] | tuple[str, ...] = 
             if value is not None and value != []:
                 parts.append(fmt(value))
     method = cfg.method.label or cfg.method.name
-    return f"{'_'.join(parts)}_{method}_seed{cfg.seed}"
+    algo = "" if cfg.algo.name == "mbrl" else f"_{cfg.algo.name}"
+    return f"{'_'.join(parts)}_{method}{algo}_seed{cfg.seed}"
 
 
 # the fields a resumed run may take from the command line: a larger budget extends the run;
 # logging does not change what the run computes
-RESUME_OVERRIDES = ("loop.trials", "log.")
+RESUME_OVERRIDES = ("loop.trials", "algo.budget_s", "algo.budget_frames", "log.")
 
 
 def load_saved_config(
@@ -399,7 +437,8 @@ def load_saved_config(
         (accepted if ok else ignored).append(o.lstrip("+"))
     if ignored:
         echo(f"resume: ignored {' '.join(ignored)} (a resumed run keeps its saved configuration; "
-             "only loop.trials and log.* may change)")  # fmt: skip
+             "only loop.trials, algo.budget_s, algo.budget_frames and log.* may "
+             "change)")  # fmt: skip
     try:
         merged = OmegaConf.merge(
             OmegaConf.structured(TrainConfig), upgrade_legacy_task(OmegaConf.load(saved)),
@@ -599,6 +638,7 @@ def validate(cfg: TrainConfig) -> None:
            f"must be 0 (off) or >= 2, got {mo.calibration_folds}")  # fmt: skip
     _check(cfg.model.num_features >= 2 and cfg.model.num_features % 2 == 0,
            "model.num_features", "must be even and >= 2")  # fmt: skip
+    _validate_algo(cfg)
     lp = cfg.loop
     _check(lp.trials >= 1, "loop.trials", "must be >= 1")
     _check(_pos(lp.random_hold), "loop.random_hold", "must be a finite number of s > 0")
@@ -624,3 +664,41 @@ def validate(cfg: TrainConfig) -> None:
         "log.plot_every_s",
         "must be >= 0 s (0 redraws learning.png after every trial)",
     )
+
+
+def _validate_algo(cfg: TrainConfig) -> None:
+    """algo.*: the name, and for ppo its budget, batch and optimiser settings."""
+    a = cfg.algo
+    _check(a.name in ALGOS, "algo.name", f"must be one of {ALGOS}, got {a.name!r}")
+    if a.name == "mbrl":
+        return
+    _check(cfg.method.name in ENERGY_METHODS, "method.name",
+           f"algo={a.name} learns on the energy reward (the method's MassFluctuationCost): use "
+           f"one of {ENERGY_METHODS}, got {cfg.method.name!r}")  # fmt: skip
+    if a.budget_frames is None:
+        _check(
+            _pos(a.budget_s), "algo.budget_s", f"must be a finite number of s > 0, got {a.budget_s}"
+        )
+    else:
+        _check(a.budget_frames >= 1, "algo.budget_frames", f"must be >= 1, got {a.budget_frames}")
+    _check(1 <= a.num_envs <= 64, "algo.num_envs", f"must be in [1, 64], got {a.num_envs}")
+    _check(a.frames_per_env is None or a.frames_per_env >= 2, "algo.frames_per_env",
+           f"must be >= 2 steps (null: one trial's), got {a.frames_per_env}")  # fmt: skip
+    _check(a.history >= 1, "algo.history", f"must be >= 1 energy state, got {a.history}")
+    _check(len(a.hidden) >= 1 and all(h >= 1 for h in a.hidden), "algo.hidden",
+           f"must list >= 1 layer widths >= 1, got {list(a.hidden)}")  # fmt: skip
+    for name in ("lr", "clip_epsilon", "init_std", "reward_scale", "max_grad_norm"):
+        _check(_pos(getattr(a, name)), f"algo.{name}",
+               f"must be a finite number > 0, got {getattr(a, name)}")  # fmt: skip
+    for name in ("gamma", "lmbda"):
+        v = getattr(a, name)
+        _check(0 <= v <= 1, f"algo.{name}", f"must be in [0, 1], got {v}")
+    _check(a.epochs >= 1, "algo.epochs", f"must be >= 1, got {a.epochs}")
+    _check(a.minibatch >= 1, "algo.minibatch", f"must be >= 1, got {a.minibatch}")
+    for name in ("entropy_coeff", "critic_coeff"):
+        v = getattr(a, name)
+        _check(math.isfinite(v) and v >= 0, f"algo.{name}", f"must be finite and >= 0, got {v}")
+    _check(a.loss_penalty is None or (math.isfinite(a.loss_penalty) and a.loss_penalty >= 0),
+           "algo.loss_penalty",
+           f"must be finite and >= 0 (null: the effort of planner.force_max), "
+           f"got {a.loss_penalty}")  # fmt: skip

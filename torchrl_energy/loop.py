@@ -55,7 +55,16 @@ from torchrl_energy.transforms import (
     slip_cost_terms,
 )
 
-__all__ = ["CheckpointError", "EnvFault", "LearningRun", "make_base_env", "train"]
+__all__ = [
+    "CheckpointError",
+    "EnvFault",
+    "LearningRun",
+    "make_base_env",
+    "make_env",
+    "method_cost",
+    "method_energy",
+    "train",
+]
 
 CHECKPOINT_VERSION = 2
 
@@ -107,6 +116,48 @@ def make_base_env(cfg: TrainConfig, seed: int) -> EnvBase:
         ) from None
 
 
+def method_energy(cfg: TrainConfig) -> EnergyAbstraction:
+    """The method's energy transform: ``EnergyObserved`` (energy_observed) or
+    ``EnergyAbstraction`` (every other method: the tactile energy state)."""
+    m = cfg.method
+    return (EnergyObserved if m.name == "energy_observed" else EnergyAbstraction)(
+        dissipation=m.dissipation
+    )
+
+
+def method_cost(cfg: TrainConfig) -> MassFluctuationCost:
+    """The method's cost as a reward transform (``method.energy_scale``, ``effort_weight``,
+    ``force_scale``): reward = -cost."""
+    m = cfg.method
+    return MassFluctuationCost(
+        energy_scale=m.energy_scale,
+        effort_weight=m.effort_weight,
+        force_scale=m.force_scale,
+        dissipation_weight=m.dissipation_weight,
+    )
+
+
+def make_env(cfg: TrainConfig, seed: int, extra=(), energy=None, cost=None) -> TransformedEnv:
+    """A run's env: ``env.factory``'s env (seeded with ``seed``) with the method's transforms
+    (its energy transform, the observed state of the observed-state baselines), its cost, then
+    ``extra`` (the learning loop: the planner's primer; ``torchrl_energy.rl``: force control).
+    ``energy`` and ``cost`` default to :func:`method_energy` and :func:`method_cost`. Fails with
+    a ``ConfigError`` naming the field when the env cannot serve the method."""
+    m = cfg.method
+    energy = method_energy(cfg) if energy is None else energy
+    cost = method_cost(cfg) if cost is None else cost
+    transforms = [energy]
+    if m.name == "object_observed":
+        transforms.append(ObjectObservedState())
+    elif m.name == "interaction_observed":
+        transforms.append(InteractionObservedState())
+    base = make_base_env(cfg, seed=seed)
+    _check_truth_available(base, m.name, cfg.env.name)
+    _check_slip_available(base, energy, cfg.env.name)
+    _check_control_period(base, cfg.task.control_period, cfg.env.name)
+    return TransformedEnv(base, Compose(*transforms, cost, *extra))
+
+
 class LearningRun:
     """One learning run: build, run trials, checkpoint, resume (see the module docstring)."""
 
@@ -121,17 +172,10 @@ class LearningRun:
         self.motion = cfg.task.motion.build()
         self.learning = cfg.method.name in LEARNING_METHODS
         m = cfg.method
-        self.cost = MassFluctuationCost(
-            energy_scale=m.energy_scale,
-            effort_weight=m.effort_weight,
-            force_scale=m.force_scale,
-            dissipation_weight=m.dissipation_weight,
-        )
+        self.cost = method_cost(cfg)
         observed = m.name in OBSERVED_METHODS
         self.state_key = ("observed", "state") if observed else ("energy", "state")
-        energy = (EnergyObserved if m.name == "energy_observed" else EnergyAbstraction)(
-            dissipation=m.dissipation
-        )
+        energy = method_energy(cfg)
         self.model = FourierGaussianModel(
             # the observed state [q - q_0, velocity], or the energy state (10, 11 with P^D)
             state_dim=6 if observed else energy.state_size,
@@ -164,16 +208,8 @@ class LearningRun:
             initial_force=0.5 * (cfg.loop.random_force_min + cfg.loop.random_force_max),
             seed=cfg.seed, state_key=self.state_key, cost_terms=cost_terms,
         )  # fmt: skip
-        transforms = [energy]
-        if m.name == "object_observed":
-            transforms.append(ObjectObservedState())
-        elif m.name == "interaction_observed":
-            transforms.append(InteractionObservedState())
-        base = make_base_env(cfg, seed=cfg.seed)
-        _check_truth_available(base, m.name, cfg.env.name)
-        _check_slip_available(base, energy, cfg.env.name)
-        _check_control_period(base, cfg.task.control_period, cfg.env.name)
-        self.env = TransformedEnv(base, Compose(*transforms, self.cost, self.planner.primer()))
+        self.env = make_env(cfg, cfg.seed, extra=[self.planner.primer()], energy=energy,
+                            cost=self.cost)  # fmt: skip
         self.buffer = TensorDictReplayBuffer(storage=LazyTensorStorage(1_000_000))
         self.metrics: list[dict] = []
         self.trial = 0
@@ -580,7 +616,12 @@ def _write_config(cfg: TrainConfig, path: Path) -> None:
 
 
 def train(cfg: TrainConfig, echo=print) -> list[dict]:
-    """Run (or resume) a learning run; returns the per-trial metrics."""
+    """Run (or resume) a learning run; returns the per-trial metrics. ``algo=mbrl`` is this
+    module's loop; ``algo=ppo`` is torchrl's PPO on the method's cost (``torchrl_energy.rl``)."""
+    if cfg.algo.name != "mbrl":
+        from torchrl_energy.rl import train as train_rl
+
+        return train_rl(cfg, echo=echo)
     return LearningRun(cfg, echo=echo).run()
 
 
@@ -597,8 +638,8 @@ def summarize(metrics: list[dict], target: float) -> dict:
         "final_mass_rel_err": last.get("mass_rel_err"),
         "final_force": last.get("mean_force"),
         "median_force_learned": (
-            statistics.median(r["mean_force"] for r in metrics if r["policy"] == "learned")
-            if any(r["policy"] == "learned" for r in metrics)
+            statistics.median(r["mean_force"] for r in metrics if r["policy"] != "random")
+            if any(r["policy"] != "random" for r in metrics)
             else None
         ),
     }

@@ -1,0 +1,488 @@
+"""A policy distilled from the pMPC: ``torchrl-energy distill RUN_DIR``.
+
+The planner costs milliseconds per decision (``docs/RESULTS.md``: 15-18 ms at p50-p99 on this
+machine), more than a 100 Hz control period allows. Here its decisions are cloned into a small
+tanh MLP (a ``tensordict.nn.TensorDictModule``) that reads the force-control observation of
+:mod:`torchrl_energy.rl.control` without history: the energy state per second, the mass
+reference, the nominal command (velocity and its derivative) and the force applied last. It
+writes the action of ``GraspForceControl`` (the requested F* in [-1, 1]), which applies the
+planner's bounds, the run's loss floor and the rate limits, as the planner itself does.
+
+Data: a finished learning run's checkpoint holds every step of its trials in order (energy state,
+action, next state, next validity) and ``metrics.jsonl`` their lengths, so the observation of
+every step of every learned trial is recomputed offline: the mass reference from the states (the
+running least-squares mass of ``EnergyAbstraction``), the command from the motion at the step's
+time, the force applied last from the previous action. Labels: the F* the planner chose
+(``labels="recorded"``), or what the run's final planner (its last model, prior and floor)
+chooses on those states (``"planner"``). DAgger (``dagger`` rounds): the distilled policy drives
+trials, the final planner labels the states it visits, and the policy is refit on everything.
+
+The loss is the projected one: where the label sits on a bound of its step's interval (the rate
+limit or the force bounds), any request beyond that bound gives the same F*, so only requests on
+the wrong side are penalised.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import TensorDictModule
+from torch import nn
+
+from torchrl_energy.config import LEARNING_METHODS, TrainConfig
+from torchrl_energy.errors import CheckpointError, ConfigError
+from torchrl_energy.rl.control import (
+    OBSERVATION_KEY,
+    GraspForceControl,
+    command_features,
+    energy_rate,
+    episode_rows,
+    make_rl_env,
+)
+from torchrl_energy.rl.ppo import Standardize
+
+__all__ = [
+    "DistilledNet",
+    "PlannerData",
+    "distill",
+    "latency",
+    "load_distilled",
+    "make_distilled_env",
+    "planner_data",
+    "planner_forces",
+    "restore_run",
+]
+
+VERSION = 1
+DISTILLED = "distilled.pt"
+
+
+def restore_run(run_dir: str | Path, overrides: list[str] | None = None):
+    """A finished learning run's ``LearningRun`` with its last model, planner prior, floor and
+    data restored, its env built for ``overrides`` (``task.*`` / ``env.*``, as ``eval``)."""
+    from torchrl_energy.config import load_eval_config
+    from torchrl_energy.loop import LearningRun
+
+    saved = load_eval_config(run_dir)
+    cfg = load_eval_config(run_dir, overrides)
+    saved.resume = cfg.resume = str(run_dir)
+    run = LearningRun(cfg, echo=lambda *a: None)
+    run.cfg = saved  # the checkpoint is checked against the configuration that wrote it
+    if not run.restore():
+        raise CheckpointError(f"no checkpoint in {run_dir}")
+    run.cfg = cfg
+    return run
+
+
+def mass_reference(next_state: torch.Tensor, next_valid: torch.Tensor) -> torch.Tensor:
+    """The root mass reference of every step of one episode, from its next states and validity
+    (``[T, D]``, ``[T, 1]``): the least-squares mass over the valid steps before, in float64,
+    0 before the first (``EnergyAbstraction``'s m_ref). ``[T, 1]``."""
+    x = next_state.double()
+    a, r = x[:, :3].sum(-1), x[:, 3:7].sum(-1)
+    v = next_valid.reshape(-1)
+    num = torch.where(v, a * r, torch.zeros_like(a)).cumsum(0)
+    den = torch.where(v, r * r, torch.zeros_like(r)).cumsum(0)
+    ref = torch.where(den > 0, num / torch.where(den > 0, den, torch.ones_like(den)), 0 * num)
+    return torch.cat([torch.zeros(1, dtype=ref.dtype), ref[:-1]]).unsqueeze(-1)
+
+
+@dataclasses.dataclass
+class PlannerData:
+    """Steps of learned trials, each with its observation, the planner's inputs and a label
+    (:func:`planner_data` builds it from a run).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_energy.rl.distill import PlannerData
+        >>> def steps(n, force):
+        ...     f = torch.full((n,), force, dtype=torch.float64)
+        ...     return PlannerData(torch.zeros(n, 24), f, f - 0.5, f + 2.0, torch.zeros(n, 10),
+        ...                        torch.full((n, 1), 0.9), 0.1 * torch.arange(n), f,
+        ...                        torch.zeros(n))
+        >>> data = steps(3, 7.0).cat(steps(2, 6.0))
+        >>> len(data), data.force.tolist()
+        (5, [7.0, 7.0, 7.0, 6.0, 6.0])
+    """
+
+    observation: torch.Tensor  # [N, O], the force-control observation (history 1)
+    force: torch.Tensor  # [N], the label F*, N
+    lo: torch.Tensor  # [N], the step's interval for F* (rate limits, bounds, floor), N
+    hi: torch.Tensor  # [N]
+    state: torch.Tensor  # [N, D], the energy state (the planner's input)
+    reference: torch.Tensor  # [N, 1], m_ref
+    time: torch.Tensor  # [N], last tactile sample time, s
+    last: torch.Tensor  # [N], the force applied last, N
+    trial: torch.Tensor  # [N], the trial (or DAgger rollout) it came from
+
+    def cat(self, other: PlannerData) -> PlannerData:
+        return PlannerData(*(torch.cat([getattr(self, f.name), getattr(other, f.name)])
+                             for f in dataclasses.fields(self)))  # fmt: skip
+
+    def __len__(self) -> int:
+        return self.force.shape[0]
+
+
+def observation(control: GraspForceControl, state, reference, time_last, last) -> torch.Tensor:
+    """The force-control observation without history (``rl_transforms(history=1)``'s order):
+    [energy rate (D), m_ref (1), command (12), F* applied last (1)], float32."""
+    command = command_features(control.motion, time_last, control.control_period)
+    rate = energy_rate(state.double(), control.control_period)
+    return torch.cat([rate, reference.double(), command, last.double().unsqueeze(-1)], -1).float()
+
+
+def planner_data(run) -> PlannerData:
+    """Every step of the run's learned trials but their first (whose force applied last is the
+    trial's starting force, not a planned one): observation, planner inputs, the F* chosen."""
+    cfg: TrainConfig = run.cfg
+    if cfg.method.name not in LEARNING_METHODS:
+        raise ConfigError(
+            f"config field 'method.name': {cfg.method.name} plans nothing; distill a run of "
+            f"one of {LEARNING_METHODS}"
+        )
+    data = run.buffer[:]
+    period = cfg.task.control_period
+    control = _control(cfg)
+    p = cfg.planner
+    parts, start, floor = [], 0, p.force_min
+    for row in run.metrics:
+        steps = int(round(row["duration"] / period))
+        trial = data[start : start + steps]
+        start += steps
+        if row["policy"] == "learned" and steps > 1:
+            ref = mass_reference(trial["next", *run.state_key], trial["next", "energy", "valid"])
+            force = trial["action"][:, 6].double()
+            t = period * torch.arange(steps, dtype=torch.float64)
+            last = force[:-1]
+            lo = torch.clamp(last - p.max_force_decrease, min=floor)
+            hi = torch.clamp(last + p.max_force_change, max=p.force_max)
+            state = trial[run.state_key][1:]
+            parts.append(PlannerData(
+                observation(control, state, ref[1:], t[1:], last), force[1:], lo, hi,
+                state.double(), ref[1:], t[1:], last, torch.full((steps - 1,), row["trial"]),
+            ))  # fmt: skip
+        floor = row.get("force_floor", floor)  # the floor after this trial holds for the next
+    if start != len(data):
+        raise CheckpointError(
+            f"{run.dir}: the trials of metrics.jsonl cover {start} steps, the checkpoint stores "
+            f"{len(data)}: not a finished run of this version"
+        )
+    if not parts:
+        raise CheckpointError(f"{run.dir} has no learned trial to distill")
+    out = parts[0]
+    for part in parts[1:]:
+        out = out.cat(part)
+    return out
+
+
+def planner_forces(planner, data: PlannerData, chunk: int = 128, seed: int = 0) -> torch.Tensor:
+    """What ``planner`` (a ``PMPC``) chooses on each of ``data``'s steps, warm-started from a
+    constant plan at the force applied last (so its rate limits are the step's): [N] N."""
+    planner.generator.manual_seed(seed)
+    out = []
+    with torch.no_grad():
+        for i in range(0, len(data), chunk):
+            s = slice(i, i + chunk)
+            n = data.force[s].shape[0]
+            last = data.last[s].float()
+            td = TensorDict(
+                {
+                    "energy": {"state": data.state[s].float(),
+                               "mass_reference": data.reference[s].float()},
+                    "tactile": {"time": data.time[s].float().unsqueeze(-1)},
+                    "action": torch.zeros(n, 7),
+                    "planner": {"plan": last.unsqueeze(-1).expand(n, planner.horizon).clone(),
+                                "has_plan": torch.ones(n, 1, dtype=torch.bool)},
+                },
+                batch_size=[n],
+            )  # fmt: skip
+            if planner.state_key != ("energy", "state"):
+                raise ConfigError("config field 'method.name': distill plans on the energy state")
+            out.append(planner(td)["action"][:, 6].double())
+    return torch.cat(out)
+
+
+def _control(cfg: TrainConfig, floor: float | None = None, initial: float | None = None,
+             rate_scale: float = 1.0) -> GraspForceControl:  # fmt: skip
+    p = cfg.planner
+    init = (
+        0.5 * (cfg.loop.random_force_min + cfg.loop.random_force_max)
+        if initial is None
+        else initial
+    )
+    return GraspForceControl(
+        cfg.task.motion.build(), cfg.task.control_period, (p.force_min, p.force_max),
+        p.max_force_change * rate_scale, p.max_force_decrease * rate_scale, init, floor,
+    )  # fmt: skip
+
+
+class DistilledNet(nn.Module):
+    """Standardised observation -> tanh MLP -> a in [-1, 1] (``GraspForceControl``'s action).
+
+    Examples:
+        >>> import torch
+        >>> from torchrl_energy.rl.distill import DistilledNet, fused
+        >>> net = DistilledNet(obs_dim=24, hidden=(16, 16))
+        >>> x = torch.randn(5, 24)
+        >>> net(x).shape, bool((net(x).abs() <= 1).all())
+        (torch.Size([5, 1]), True)
+        >>> torch.allclose(fused(net)(x), net(x))  # the deployed form: standardisation folded in
+        True
+    """
+
+    def __init__(self, obs_dim: int, hidden=(64, 64)):
+        super().__init__()
+        layers: list[nn.Module] = [Standardize(obs_dim)]
+        width = obs_dim
+        for h in hidden:
+            layers += [nn.Linear(width, h), nn.Tanh()]
+            width = h
+        layers += [nn.Linear(width, 1), nn.Tanh()]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, observation: torch.Tensor) -> torch.Tensor:
+        return self.net(observation)
+
+
+def _projected_loss(y, label, lo, hi, tol: float = 1e-4):
+    """(y - label)^2 where the label is inside its interval; on a bound, only the part of the
+    request beyond the other side counts (any request past the bound gives the same F*)."""
+    at_lo = label <= lo + tol
+    at_hi = label >= hi - tol
+    inside = (y - label) ** 2
+    below = torch.relu(y - lo) ** 2  # the label is the lower bound: any y <= lo is right
+    above = torch.relu(hi - y) ** 2
+    loss = torch.where(at_lo & ~at_hi, below, torch.where(at_hi & ~at_lo, above, inside))
+    return torch.where(at_lo & at_hi, torch.zeros_like(loss), loss).mean()
+
+
+def fit(net: DistilledNet, control: GraspForceControl, data: PlannerData, epochs: int = 300,
+        lr: float = 3e-3, batch: int = 256, seed: int = 0) -> dict:  # fmt: skip
+    """Behaviour cloning with the projected loss (module docstring); returns the fit's figures on
+    ``data``: the mean and 95th-percentile |F* - label| (N) of the projected prediction, and the
+    same for holding the force applied last (the rate limits' trivial policy)."""
+    g = torch.Generator().manual_seed(seed)
+    if not bool(net.net[0].fitted):
+        net.net[0].fit_into(data.observation, net.net[1])
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    n = len(data)
+    label, lo, hi = data.force, data.lo, data.hi
+    for _ in range(epochs):
+        perm = torch.randperm(n, generator=g)
+        for i in range(0, n, batch):
+            idx = perm[i : i + batch]
+            y = control.requested_force(net(data.observation[idx]).squeeze(-1).double())
+            loss = _projected_loss(y, label[idx], lo[idx], hi[idx])
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+    return accuracy(net, control, data)
+
+
+@torch.no_grad()
+def accuracy(net: DistilledNet, control: GraspForceControl, data: PlannerData) -> dict:
+    y = control.requested_force(net(data.observation).squeeze(-1).double())
+    pred = torch.minimum(torch.maximum(y, data.lo), data.hi)
+    err = (pred - data.force).abs()
+    hold = (torch.minimum(torch.maximum(data.last, data.lo), data.hi) - data.force).abs()
+    return {
+        "steps": len(data),
+        "mae_N": round(float(err.mean()), 4),
+        "p95_abs_err_N": round(float(err.quantile(0.95)), 4),
+        "hold_last_mae_N": round(float(hold.mean()), 4),
+        "label_std_N": round(float(data.force.std()), 4),
+    }
+
+
+def module_of(net: DistilledNet) -> TensorDictModule:
+    """The policy: ``"observation"`` -> ``"action"`` (``GraspForceControl``'s requested F*)."""
+    return TensorDictModule(net, in_keys=[OBSERVATION_KEY], out_keys=["action"])
+
+
+@torch.no_grad()
+def fused(net: DistilledNet) -> nn.Sequential:
+    """The same function without the standardisation layer (folded into the first linear
+    layer): two ops fewer per call."""
+    std, first, *rest = (copy.deepcopy(m) for m in net.net)
+    first.bias.sub_((first.weight / std.scale) @ std.loc)
+    first.weight.div_(std.scale)
+    return nn.Sequential(first, *rest)
+
+
+def make_distilled_env(cfg: TrainConfig, meta: dict, seed: int | None = None):
+    """The force-control env a distilled policy runs in: the run's env (``cfg``: eval's task and
+    env overrides apply) without history, the run's floor and starting force, its rate limits in
+    N per second of the control rate it was distilled at."""
+    scale = cfg.task.control_period / meta["control_period"]
+    return make_rl_env(cfg, seed=seed, num_envs=1, parallel=False, history=1,
+                       force_floor=meta["force_floor"], initial_force=meta["initial_force"],
+                       rate_scale=scale)  # fmt: skip
+
+
+def _rollout_data(run, net, control, trials: int, seed: int, cfg=None) -> tuple[PlannerData, list]:
+    """DAgger: ``trials`` trials of the distilled policy, their steps as PlannerData (labels to be
+    filled by the planner) and their rows."""
+    from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+    from torchrl_energy.rl.control import FORCE_KEY
+
+    cfg = run.cfg if cfg is None else cfg
+    meta = {"control_period": cfg.task.control_period, "force_floor": control.floor,
+            "initial_force": control.initial_force}  # fmt: skip
+    env = make_distilled_env(cfg, meta, seed=seed)
+    steps = int(round(cfg.task.duration / cfg.task.control_period))
+    policy = module_of(net)
+    parts, rows = [], []
+    for k in range(trials):
+        env.set_seed(seed + k)
+        with torch.no_grad(), set_exploration_type(ExplorationType.DETERMINISTIC):
+            traj = env.rollout(steps, policy, break_when_any_done=True)
+        last = traj.get(FORCE_KEY).reshape(-1).double()
+        lo, hi = control.bounds(last)
+        n = traj.shape[0]
+        parts.append(PlannerData(
+            traj[OBSERVATION_KEY].float(), torch.zeros(n, dtype=torch.float64), lo, hi,
+            traj[run.state_key].double(), traj["energy", "mass_reference"].double(),
+            traj["tactile", "time"][:, -1].double(), last, torch.full((n,), -1 - k),
+        ))  # fmt: skip
+        done = traj.get(("next", "done")).clone()
+        done[-1] = True
+        traj.set(("next", "done"), done)
+        rows.append(episode_rows(traj, cfg.task.control_period)[0][2])
+    env.close()
+    out = parts[0]
+    for part in parts[1:]:
+        out = out.cat(part)
+    return out, rows
+
+
+def distill(run_dir: str | Path, out: str | Path | None = None, hidden=(64, 64), epochs: int = 300,
+            labels: str = "recorded", dagger: int = 0, dagger_trials: int = 1, seed: int = 0,
+            echo=print) -> tuple[Path, dict]:  # fmt: skip
+    """Distill a finished learning run's planner (module docstring) into ``out`` (default
+    ``RUN_DIR/distilled.pt``); returns the path and the fit's figures."""
+    if labels not in ("recorded", "planner"):
+        raise ValueError(f"labels must be 'recorded' or 'planner', got {labels!r}")
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    t0 = time.perf_counter()
+    run = restore_run(run_dir)
+    cfg = run.cfg
+    data = planner_data(run)
+    echo(f"{run_dir}: {len(data)} planned steps of {len(set(data.trial.tolist()))} learned trials")
+    if labels == "planner" or dagger > 0:
+        data.force = planner_forces(run.planner, data, seed=seed)
+        labels = "planner"
+    floor = run.planner.f_min
+    control = _control(cfg, floor=floor, initial=run.planner.initial_force)
+    net = DistilledNet(data.observation.shape[-1], hidden)
+    stats = {"bc": fit(net, control, data, epochs=epochs, seed=seed)}
+    echo(f"behaviour cloning: {json.dumps(stats['bc'])}")
+    for r in range(dagger):
+        visited, rows = _rollout_data(run, net, control, dagger_trials, seed=50_000 + 100 * r)
+        visited.force = planner_forces(run.planner, visited, seed=seed + r + 1)
+        data = data.cat(visited)
+        stats[f"dagger_{r + 1}"] = {
+            "rollouts": rows,
+            **fit(net, control, data, epochs=max(1, epochs // 2), seed=seed + r),
+        }
+        echo(f"DAgger round {r + 1}: the policy held {[x['grasp_duration'] for x in rows]} s; "
+             f"refit on {len(data)} steps: mae {stats[f'dagger_{r + 1}']['mae_N']} N")  # fmt: skip
+    run.env.close()
+    out = Path(run_dir) / DISTILLED if out is None else Path(out)
+    meta = {
+        "version": VERSION,
+        "run_dir": str(run_dir),
+        "config": dataclasses.asdict(cfg),
+        "obs_dim": data.observation.shape[-1],
+        "hidden": list(hidden),
+        "labels": labels,
+        "dagger": dagger,
+        "control_period": cfg.task.control_period,
+        "force_floor": floor,
+        "initial_force": control.initial_force,
+        "stats": stats,
+        "distill_s": round(time.perf_counter() - t0, 2),
+    }
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = out.with_name(out.name + ".tmp")
+    torch.save({**meta, "state_dict": net.state_dict()}, tmp)
+    tmp.replace(out)
+    return out, meta
+
+
+def load_distilled(path: str | Path) -> tuple[TensorDictModule, dict]:
+    """A distilled policy file: (the ``TensorDictModule``, its metadata)."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / DISTILLED
+    if not path.exists():
+        raise CheckpointError(f"{path} not found: run `torchrl-energy distill RUN_DIR` first")
+    state = torch.load(path, weights_only=False)
+    if not isinstance(state, dict) or state.get("version") != VERSION:
+        raise CheckpointError(f"{path} is not a distilled policy of this version")
+    net = DistilledNet(state["obs_dim"], state["hidden"])
+    net.load_state_dict(state.pop("state_dict"))
+    module = TensorDictModule(fused(net), in_keys=[OBSERVATION_KEY], out_keys=["action"])
+    return module.eval().requires_grad_(False), state
+
+
+def latency(fn, td: TensorDictBase, calls: int = 1000, warmup: int = 20) -> dict:
+    """p50 / p99 wall time of ``fn(td.clone())`` over ``calls`` single-sample calls, ms (one
+    thread, no grad; the clone is outside the timed span)."""
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        times = []
+        with torch.no_grad():
+            for i in range(warmup + calls):
+                x = td.clone()
+                t = time.perf_counter()
+                fn(x)
+                if i >= warmup:
+                    times.append(time.perf_counter() - t)
+    finally:
+        torch.set_num_threads(threads)
+    times = torch.tensor(times, dtype=torch.float64) * 1e3
+    return {"p50_ms": round(float(times.quantile(0.5)), 4),
+            "p99_ms": round(float(times.quantile(0.99)), 4), "calls": calls}  # fmt: skip
+
+
+def policy_inputs(data: PlannerData, i: int, horizon: int) -> tuple[TensorDict, TensorDict]:
+    """One step of ``data`` as the distilled policy's input and as the planner's (batch [])."""
+    obs = TensorDict({OBSERVATION_KEY: data.observation[i]}, batch_size=[])
+    last = data.last[i].float()
+    planner = TensorDict(
+        {
+            "energy": {"state": data.state[i].float(), "mass_reference": data.reference[i].float()},
+            "tactile": {"time": data.time[i].float().reshape(1)},
+            "action": torch.zeros(7),
+            "planner": {"plan": last.expand(horizon).clone(),
+                        "has_plan": torch.ones(1, dtype=torch.bool)},
+        },
+        batch_size=[],
+    )  # fmt: skip
+    return obs, planner
+
+
+def compare_latency(run_dir: str | Path, path: str | Path | None = None, calls: int = 1000,
+                    planner_calls: int = 100) -> dict:  # fmt: skip
+    """The distilled policy's and its planner's single-sample latency on one core, on the run's
+    own states: ``{"distilled": {p50_ms, p99_ms}, "planner": {...}, "ratio_p50": ...}``."""
+    module, _ = load_distilled(path or Path(run_dir) / DISTILLED)
+    run = restore_run(run_dir)
+    data = planner_data(run)
+    obs, plan_in = policy_inputs(data, len(data) // 2, run.planner.horizon)
+    out = {
+        "distilled": latency(module, obs, calls=calls),
+        "planner": latency(run.planner, plan_in, calls=planner_calls, warmup=5),
+    }
+    run.env.close()
+    out["ratio_p50"] = round(out["planner"]["p50_ms"] / max(out["distilled"]["p50_ms"], 1e-9), 1)
+    return out
