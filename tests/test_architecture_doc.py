@@ -17,6 +17,8 @@ from torchrl_energy.models import FourierGaussianModel
 from torchrl_energy.motion import NominalMotion
 from torchrl_energy.planners import PMPC
 from torchrl_energy.transforms import (
+    DISSIPATION_CARRY_KEYS,
+    DISSIPATION_KEYS,
     ENERGY_CARRY_KEYS,
     ENERGY_KEYS,
     OBSERVED_CARRY_KEYS,
@@ -54,19 +56,20 @@ def keys_table() -> dict[tuple[str, ...], tuple[tuple, str]]:
 TABLE = keys_table()
 
 
-def taxel_rows() -> set[tuple[str, ...]]:
-    """The rows the table attributes to envs with taxel arrays ("env (taxels)")."""
+def taxel_rows(writer: str = "env (taxels)") -> set[tuple[str, ...]]:
+    """The rows the table attributes to ``writer``: envs with taxel arrays by default."""
     body = DOC.read_text().split("<!-- keys-table:begin -->")[1].split("<!-- keys-table:end -->")[0]
     out = set()
     for line in body.splitlines():
         cells = [c.strip() for c in line.strip().strip("|").split("|")]
-        if ROW.match(line) and len(cells) > 4 and cells[4] == "env (taxels)":
+        if ROW.match(line) and len(cells) > 4 and cells[4] == writer:
             key = ast.literal_eval(cells[0].strip("`"))
             out.add((key,) if isinstance(key, str) else tuple(key))
     return out
 
 
 TAXEL_ROWS = taxel_rows()
+DISSIPATION_ROWS = taxel_rows("EnergyAbstraction (dissipation=True)")
 ENV_GROUPS = ("tactile", "proprio", "privileged", "action", "reward", "done", "terminated")
 ENV_GROUPS += ("truncated",)
 
@@ -145,8 +148,8 @@ def test_grasp_env_specs_shared_with_the_hardware_env_match_the_table(sim):
 def test_the_transforms_key_constants_are_the_tables_rows(sim):
     _, sizes = sim
     groups = [
-        (("energy",), ENERGY_KEYS),
-        (("energy", "carry"), ENERGY_CARRY_KEYS),
+        (("energy",), {**ENERGY_KEYS, **DISSIPATION_KEYS}),
+        (("energy", "carry"), {**ENERGY_CARRY_KEYS, **DISSIPATION_CARRY_KEYS}),
         (("observed",), OBSERVED_KEYS),
         (("observed", "carry"), OBSERVED_CARRY_KEYS),
     ]
@@ -166,8 +169,26 @@ def test_the_transformed_env_emits_what_the_table_says(sim):
     emitted = env_specs(env)
     assert_documented(emitted, sizes, "the transformed env")
     for k in TABLE:
-        if k[0] in ("energy", "observed"):
+        if k[0] in ("energy", "observed") and k not in DISSIPATION_ROWS:
             assert k in emitted, f"the table lists {k}, which the transforms do not emit"
+
+
+def test_the_dissipation_option_emits_what_the_table_says(sim):
+    _, sizes = sim
+
+    def emitted(dissipation: bool) -> dict:
+        transforms = Compose(EnergyAbstraction(dissipation=dissipation), MassFluctuationCost())
+        return env_specs(TransformedEnv(make_env(taxels=True), transforms))
+
+    plain, more = emitted(False), emitted(True)
+    assert DISSIPATION_ROWS == {("energy", k) for k in DISSIPATION_KEYS} | {
+        ("energy", "carry", k) for k in DISSIPATION_CARRY_KEYS
+    }
+    assert set(more) - set(plain) == DISSIPATION_ROWS, "the option's rows are what it adds"
+    # the state's row gives [10] and, in its meaning, the [11] of the option
+    state = ("energy", "state")
+    assert more.pop(state).shape == (11,) and "`[11]` with `dissipation=True`" in DOC.read_text()
+    assert_documented(more, sizes, "the transformed env with dissipation=True")
 
 
 def test_the_planner_keys_are_the_tables_rows():

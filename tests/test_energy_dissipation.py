@@ -1,9 +1,7 @@
 """The dissipated work P^D (``EnergyAbstraction(dissipation=True)``): analytic cases with exact
-answers, NaN handling, the option off changing nothing, specs, online == offline, and the
-11-entry energy state through the cost, the world model, the planner and the learning loop.
-
-The sim env has no taxel sensor yet: ``synthetic_slip`` gives it a made-up slip velocity (a
-smooth function of force and time), which is all online == offline needs."""
+answers, NaN handling, the option off changing nothing, specs, online == offline on the sim env
+with taxel fingertips (``make_env(taxels=True)``, which emits ``("tactile", "slip_velocity")``),
+and the 11-entry energy state through the cost, the world model, the planner and the loop."""
 
 from __future__ import annotations
 
@@ -11,8 +9,6 @@ import math
 
 import pytest
 import torch
-from synthetic_slip import SyntheticSlip
-from synthetic_slip import make_env as make_slip_env
 from tensordict import TensorDict
 from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
@@ -305,8 +301,8 @@ def test_energy_observed_dissipates_what_the_fingertips_measure():
 def slip_env(duration=1.5, seed=0, dissipation_weight=0.0):
     cost = MassFluctuationCost(effort_weight=0.1, dissipation_weight=dissipation_weight)
     return TransformedEnv(
-        make_env(mass=0.9, motion="z_lift", duration=duration, seed=seed),
-        Compose(SyntheticSlip(), EnergyAbstraction(dissipation=True), cost),
+        make_env(mass=0.9, motion="z_lift", duration=duration, seed=seed, taxels=True),
+        Compose(EnergyAbstraction(dissipation=True), cost),
     )
 
 
@@ -345,7 +341,7 @@ def test_specs_declare_the_dissipated_work_and_the_11_entry_state():
         assert carry.shape == tail
         assert carry.dtype == (torch.bool if name == "dissipation_timed" else torch.float64)
         assert ("energy", "carry", name) in env.full_state_spec.keys(True, True)
-    plain = TransformedEnv(make_env(duration=0.5), Compose(SyntheticSlip(), EnergyAbstraction()))
+    plain = TransformedEnv(make_env(duration=0.5, taxels=True), EnergyAbstraction())
     assert plain.observation_spec["energy", "state"].shape == (10,)
     assert ("energy", "dissipated_power") not in plain.observation_spec.keys(True, True)
 
@@ -375,7 +371,7 @@ def test_online_equals_offline_on_a_multi_episode_collector_batch_and_replay_buf
 
 def test_partial_reset_keeps_the_dissipation_carry_of_the_envs_not_reset():
     def make(seed):
-        return lambda: make_slip_env(mass=0.5, duration=3.0, seed=seed)
+        return lambda: make_env(mass=0.5, duration=3.0, seed=seed, taxels=True)
 
     env = TransformedEnv(SerialEnv(2, [make(1), make(2)]), EnergyAbstraction(dissipation=True))
     try:
@@ -394,6 +390,29 @@ def test_partial_reset_keeps_the_dissipation_carry_of_the_envs_not_reset():
     out = EnergyAbstraction(dissipation=True)(strip(traj).clone())
     for name in ("dissipated_power", "state"):
         torch.testing.assert_close(out["next", "energy", name], traj["next", "energy", name])
+
+
+@pytest.mark.parametrize("force", [3.0, 4.0])
+def test_a_sliding_grasp_dissipates_its_friction_times_the_slip_distance(force):
+    # 0.9 kg at 3 N slides out of the hand in two steps, at 4 N it creeps 3 mm and holds: the
+    # work of friction at its limit, mu x the 3 F* of normal force (force closure: 1.5 F* on the
+    # thumb, 0.75 F* on each finger) x the distance slid, is what the taxels' slip velocity
+    # integrates to (the pads roll a little as well, so not to the last percent)
+    env = TransformedEnv(
+        make_env(mass=0.9, motion="z_lift", duration=3.0, seed=0, taxels=True),
+        EnergyAbstraction(dissipation=True),
+    )
+    r = env.rollout(30, policy(force))
+    pd = r["next", "energy", "dissipated_power"].sum().item()
+    slid = r["next", "privileged", "slip"].max().item() / 1000  # m
+    assert slid > 2e-3
+    assert pd == pytest.approx(1.0 * 3 * force * slid, rel=0.25)
+    firm = TransformedEnv(
+        make_env(mass=0.9, motion="z_lift", duration=3.0, seed=0, taxels=True),
+        EnergyAbstraction(dissipation=True),
+    ).rollout(30, policy(6.0))
+    held = firm["next", "energy", "dissipated_power"].squeeze(-1)
+    assert len(held) == 30 and pd / len(r) > 10 * held.mean().item()  # per step
 
 
 # --- the cost with a dissipation weight ---
@@ -630,7 +649,7 @@ def test_the_loop_learns_and_plans_on_the_11_entry_state(tmp_path):
     from torchrl_energy.loop import LearningRun
 
     cfg = load_config(
-        TINY + [f"out_dir={tmp_path}", "env.factory=synthetic_slip:make_env",
+        TINY + [f"out_dir={tmp_path}", "env=sim_taxels",
                 "method.dissipation=true", "method.dissipation_weight=0.5"]
     )  # fmt: skip
     run = LearningRun(cfg, echo=lambda *a: None)

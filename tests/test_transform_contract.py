@@ -6,7 +6,8 @@ transform inside and outside the batched env, no env, compose, env (reset and st
 model, replay buffer, inverse. One class per transform family; episodes are 0.5 s (5 steps) so
 rollouts cross resets. The two ParallelEnv checks run every transform at once (different prefixes:
 the keys are constructor arguments), because starting worker processes costs more than the rest
-of the file on two slow cores.
+of the file on two slow cores. ``EnergyAbstraction(dissipation=True)`` runs every case as well, on
+the sim env with taxel fingertips (the env that emits the slip velocity it integrates).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from torchrl.envs.utils import check_env_specs
 from envs.shadow_hand.env import make_env
 from torchrl_energy.motion import MotionPolicy, NominalMotion
 from torchrl_energy.transforms import (
+    DISSIPATION_KEYS,
     ENERGY_KEYS,
     OBSERVED_KEYS,
     EnergyAbstraction,
@@ -43,9 +45,12 @@ def policy(force: float = 8.0) -> MotionPolicy:
     return MotionPolicy(NominalMotion("z_lift"), 0.1, grasp_force=force)
 
 
-def lift_trajectory(t_len: int = 4, mass: float = 0.5, fingers: int = 3) -> TensorDict:
+def lift_trajectory(
+    t_len: int = 4, mass: float = 0.5, fingers: int = 3, slip: bool = False
+) -> TensorDict:
     """A stored trajectory without an env: ``fingers`` fingertips lift ``mass`` kg at 0.1 m/s,
-    10 samples per step at 100 Hz; privileged keys as the sim env's. ``[t_len]``."""
+    10 samples per step at 100 Hz; privileged keys as the sim env's. ``[t_len]``. ``slip``: the
+    object slides down past the pads at 1 cm/s as well (``("tactile", "slip_velocity")``)."""
     w = 10
     time = torch.arange((t_len + 1) * w).reshape(t_len + 1, w) / 100.0
     z = (0.1 * time).unsqueeze(-1)
@@ -60,6 +65,7 @@ def lift_trajectory(t_len: int = 4, mass: float = 0.5, fingers: int = 3) -> Tens
             "position": position,
             "contact": torch.ones(t_len + 1, w, fingers, dtype=torch.bool),
             "time": time,
+            **({"slip_velocity": torch.tensor([0.0, 0.0, -0.01]).expand_as(force)} if slip else {}),
         },
         privileged={
             "object_position": centre[:, -1],
@@ -96,6 +102,14 @@ class _Contract:
     def transform(self, **kwargs):
         raise NotImplementedError
 
+    def base_env(self, **kwargs):
+        """The env the transform runs on."""
+        return base_env(**kwargs)
+
+    def trajectory(self, **kwargs) -> TensorDict:
+        """A stored trajectory with what the transform reads."""
+        return lift_trajectory(**kwargs)
+
     def env_transform(self):
         """What the env needs before the transform under test, plus that transform."""
         return Compose(self.transform())
@@ -114,26 +128,26 @@ class _Contract:
         raise NotImplementedError
 
     def rollout(self, steps: int = 2 * STEPS) -> TensorDict:
-        env = TransformedEnv(base_env(), self.env_transform())
+        env = TransformedEnv(self.base_env(), self.env_transform())
         return env.rollout(steps, policy(), break_when_any_done=False)
 
     # --- env checks ---
     def test_single_trans_env_check(self):
-        env = TransformedEnv(base_env(), self.env_transform())
+        env = TransformedEnv(self.base_env(), self.env_transform())
         check_env_specs(env)
         r = env.rollout(3, policy())
         for k in self.out_keys():
             assert torch.isfinite(r["next", k].float()).all(), k
 
     def test_serial_trans_env_check(self):
-        env = SerialEnv(2, functools.partial(_transformed, self.env_transform))
+        env = SerialEnv(2, functools.partial(_transformed, self.env_transform, self.base_env))
         try:
             check_env_specs(env)
         finally:
             env.close()
 
     def test_trans_serial_env_check(self):
-        env = TransformedEnv(SerialEnv(2, base_env), self.env_transform())
+        env = TransformedEnv(SerialEnv(2, self.base_env), self.env_transform())
         try:
             check_env_specs(env)
             r = env.rollout(3, policy())
@@ -143,7 +157,7 @@ class _Contract:
 
     # --- no env ---
     def test_transform_no_env(self):
-        traj = lift_trajectory()
+        traj = self.trajectory()
         out = self.transform()(traj.clone())
         for k in self.out_keys():
             assert torch.isfinite(out["next", k].float()).all(), k
@@ -151,14 +165,14 @@ class _Contract:
             self.transform()(traj.exclude(self.missing_input(), ("next", *self.missing_input())))
 
     def test_transform_compose(self):
-        traj = lift_trajectory()
+        traj = self.trajectory()
         alone = self.transform()(traj.clone())
         composed = Compose(self.transform())(traj.clone())
         assert_same(alone, composed, self.out_keys())
 
     # --- real env: reset and step, and a rollout across a reset ---
     def test_transform_env(self):
-        env = TransformedEnv(base_env(), self.env_transform())
+        env = TransformedEnv(self.base_env(), self.env_transform())
         td = env.reset()
         for k in self.out_keys():
             if k[-1] != "reward":
@@ -203,28 +217,39 @@ class _Contract:
         assert torch.equal(t.inv(td.clone())["action"], td["action"])
 
 
-def _transformed(make_transform) -> TransformedEnv:
-    return TransformedEnv(base_env(), make_transform())
+def _transformed(make_transform, make_env=base_env) -> TransformedEnv:
+    return TransformedEnv(make_env(), make_transform())
 
 
 class TestEnergyAbstraction(_Contract):
+    @pytest.fixture(autouse=True, params=[False, True], ids=["plain", "dissipation"])
+    def _dissipation(self, request):
+        self.dissipation = request.param
+
     def transform(self, **kwargs):
-        return EnergyAbstraction(**kwargs)
+        return EnergyAbstraction(dissipation=self.dissipation, **kwargs)
+
+    def base_env(self, **kwargs):
+        return base_env(taxels=True, **kwargs) if self.dissipation else base_env(**kwargs)
+
+    def trajectory(self, **kwargs):
+        return lift_trajectory(slip=self.dissipation, **kwargs)
 
     def out_keys(self):
-        return [("energy", k) for k in ENERGY_KEYS]
+        keys = {**ENERGY_KEYS, **DISSIPATION_KEYS} if self.dissipation else ENERGY_KEYS
+        return [("energy", k) for k in keys]
 
     def missing_input(self):
-        return ("tactile", "time")
+        return ("tactile", "slip_velocity") if self.dissipation else ("tactile", "time")
 
     def test_transform_no_env_without_a_time_dim(self):
-        step = lift_trajectory()[0]  # batch_size []: one step, no time dim
+        step = self.trajectory()[0]  # batch_size []: one step, no time dim
         with pytest.raises(ValueError, match=r"batch_size \[\*B, T\]"):
             self.transform()(step)
 
     @pytest.mark.parametrize("bad", ["nan_time", "one_fingertip"])
     def test_bad_input_is_a_flagged_invalid_step_with_a_finite_state(self, bad):
-        traj = lift_trajectory(fingers=1 if bad == "one_fingertip" else 3)
+        traj = self.trajectory(fingers=1 if bad == "one_fingertip" else 3)
         if bad == "nan_time":
             traj["next", "tactile", "time"][1, 3] = float("nan")
         out = self.transform()(traj)
@@ -351,13 +376,16 @@ class TestObservedStates(_Contract):
 
 
 # --- the batched envs with every transform at once (see the module docstring) ---
-def all_transforms() -> Compose:
+def all_transforms(taxels: bool = False) -> Compose:
+    """Every transform; on an env with taxels, the energy with the dissipated work too."""
+    more = [EnergyAbstraction(dissipation=True, prefix="energy_dissipation")] if taxels else []
     return Compose(
         EnergyAbstraction(),
         MassFluctuationCost(effort_weight=0.1, reward_key=("energy", "reward")),
         EnergyObserved(prefix="energy_observed"),
         ObjectObservedState(),
         InteractionObservedState(prefix="interaction"),
+        *more,
     )
 
 
@@ -365,15 +393,18 @@ ALL_KEYS = [("energy", "state"), ("energy", "reward"), ("energy_observed", "stat
     ("observed", "state"),
     ("interaction", "state"),
 ]
+DISSIPATION_OUT = [("energy_dissipation", "state"), ("energy_dissipation", "dissipated_power")]
 
 
-def _check_batched(env) -> None:
+def _check_batched(env, taxels: bool) -> None:
     try:
         check_env_specs(env)
         r = env.rollout(3, policy(), break_when_any_done=False)
         assert r.batch_size == (2, 3)
-        for k in ALL_KEYS:
+        for k in ALL_KEYS + (DISSIPATION_OUT if taxels else []):
             assert torch.isfinite(r["next", k]).all(), k
+        if taxels:
+            assert r["next", "energy_dissipation", "state"].shape[-1] == 11
         # two identical workers (same seed): identical energies, so no worker mixed up state
         torch.testing.assert_close(r[0]["next", "energy", "state"], r[1]["next", "energy", "state"])
     finally:
@@ -382,11 +413,14 @@ def _check_batched(env) -> None:
 
 # fork: the workers need not import torch, MuJoCo and dm_control again (~25 s each on a loaded
 # 2-core machine with spawn); the parent has started no threads that the workers would need
-def test_parallel_trans_env_check():
-    make = functools.partial(_transformed, all_transforms)
-    _check_batched(ParallelEnv(2, make, mp_start_method="fork"))
+@pytest.mark.parametrize("taxels", [False, True], ids=["plain", "taxels"])
+def test_parallel_trans_env_check(taxels):
+    make_env = functools.partial(base_env, taxels=taxels)
+    make = functools.partial(_transformed, functools.partial(all_transforms, taxels), make_env)
+    _check_batched(ParallelEnv(2, make, mp_start_method="fork"), taxels)
 
 
-def test_trans_parallel_env_check():
-    env = ParallelEnv(2, base_env, mp_start_method="fork")
-    _check_batched(TransformedEnv(env, all_transforms()))
+@pytest.mark.parametrize("taxels", [False, True], ids=["plain", "taxels"])
+def test_trans_parallel_env_check(taxels):
+    env = ParallelEnv(2, functools.partial(base_env, taxels=taxels), mp_start_method="fork")
+    _check_batched(TransformedEnv(env, all_transforms(taxels)), taxels)
