@@ -108,7 +108,7 @@ def _garbage(rng, template: bytes) -> tuple[bytes, bytes]:
         return peer, msgpack.packb({"v": 1, "type": [long, "hello", "command"][kind % 3],
                                     "client": long, long[:300]: long})  # fmt: skip
     if kind == 5:  # version abuse
-        v = [0, 2, True, 1.0, "1", None, -1, long][int(rng.integers(0, 8))]
+        v = [0, 3, True, 1.0, "1", None, -1, long][int(rng.integers(0, 8))]
         return peer, msgpack.packb({"v": v, "type": "hello", "client": "x"})
     if kind == 6:  # oversized (rarely: they cost memory)
         if rng.random() < 0.1:

@@ -5,6 +5,10 @@ reconnected socket is still the same client to the server. Every request has a t
 timeout the socket is rebuilt and the same request (same ``seq``) is sent again, which the server
 answers from its cache if it had already acted on it. After ``retries`` retries it raises
 :class:`HardwareConnectionError`; an ``error`` reply raises :class:`HardwareError` with its code.
+
+The client speaks the newest protocol version and falls back to version 1 when a server refuses
+its ``hello`` with ``version`` (an older server); the session then speaks version 1 (no slip
+velocity), and :attr:`HardwareClient.version` says which.
 """
 
 from __future__ import annotations
@@ -16,7 +20,14 @@ import uuid
 import numpy as np
 import zmq
 
-from envs.hardware.protocol import TOKEN_ENV, ErrorCode, ProtocolError, decode, encode
+from envs.hardware.protocol import (
+    PROTOCOL_VERSION,
+    TOKEN_ENV,
+    ErrorCode,
+    ProtocolError,
+    decode,
+    encode,
+)
 from torchrl_energy.errors import EnvFault
 
 __all__ = ["HardwareClient", "HardwareConnectionError", "HardwareError", "SessionLost"]
@@ -59,6 +70,8 @@ class HardwareClient:
         takeover: ``hello`` with ``takeover``: replace a session another client still owns
             (the server puts the hand in its safe state first). Off by default: a busy hand is
             refused with ``busy``.
+        version: the protocol version to open sessions in (default the newest; a server that
+            refuses it with ``version`` gets version 1).
     """
 
     def __init__(
@@ -70,8 +83,11 @@ class HardwareClient:
         name: str = "torchrl-energy",
         token: str | None = None,
         takeover: bool = False,
+        version: int = PROTOCOL_VERSION,
     ):
         self.address = address
+        self.preferred_version = int(version)
+        self.version = self.preferred_version  # the session's (after connect)
         self._token = token if token is not None else (os.environ.get(TOKEN_ENV) or None)
         self.takeover = bool(takeover)
         self.timeout = timeout
@@ -98,7 +114,7 @@ class HardwareClient:
     def request(self, msg: dict, timeout: float | None = None) -> dict:
         """Send ``msg``, return the validated reply (retrying on timeouts)."""
         timeout = self.timeout if timeout is None else timeout
-        raw = encode(msg)
+        raw = encode(msg, self.version)
         seq = msg.get("seq")
         tries = self.retries + 1
         for _ in range(tries):
@@ -136,14 +152,22 @@ class HardwareClient:
         return self._seq
 
     def connect(self) -> dict:
-        """``hello``: open a session; returns the server's ``welcome``."""
+        """``hello``: open a session; returns the server's ``welcome``. In the newest version
+        this client speaks, or in version 1 when the server refuses that (an older server)."""
         self._seq = 0
         hello = {"type": "hello", "client": self.name}
         if self._token is not None:
             hello["token"] = self._token
         if self.takeover:
             hello["takeover"] = True
-        self.welcome = self.request(hello)
+        self.version = self.preferred_version
+        try:
+            self.welcome = self.request(hello)
+        except HardwareError as e:
+            if e.code != ErrorCode.VERSION or self.version == 1:
+                raise
+            self.version = 1  # an older server: the session speaks version 1
+            self.welcome = self.request(hello)
         return self.welcome
 
     def reset(self, seed: int | None = None) -> dict:
@@ -179,7 +203,7 @@ class HardwareClient:
             return
         if self.welcome is not None:
             try:
-                self._sock.send(encode({"type": "bye"}), zmq.NOBLOCK)
+                self._sock.send(encode({"type": "bye"}, self.version), zmq.NOBLOCK)
             except zmq.ZMQError:
                 pass
         self._sock.close(linger=100)

@@ -9,6 +9,9 @@ unchanged:
   :class:`torchrl_energy.kinematics.HandKinematics` (forward kinematics of the reported joint
   positions, on the reported base pose); ``("tactile", "contact")`` [W, F]; ``("tactile",
   "time")`` [W] s since the grasp was acquired;
+* ``("tactile", "slip_velocity")`` [W, F, 3] (m/s, world) when the server announces ``slip`` in
+  its ``welcome`` (a hand with taxel arrays, protocol version 2): the reported slip velocity
+  (fingertip frame) turned into world frame with the same fingertip rotations as the force;
 * ``("proprio", "qpos")`` [J]: the joint positions of the last sample;
 * ``("privileged", ...)``: only the ground-truth keys the server announces in its ``welcome``
   (a simulator all of them; a real hand usually none), plus ``mass`` when the ``mass`` argument
@@ -75,6 +78,9 @@ class HardwareHandEnv(EnvBase):
             ``$TORCHRL_ENERGY_HAND_TOKEN``), sent in ``hello``.
         takeover: replace a session another client still owns (the hand goes to its safe
             state first); off: a busy hand is refused.
+        taxels: require the hand to send the fingertips' slip velocity (its ``welcome``
+            announces ``slip``): refused otherwise. Either way the env emits
+            ``("tactile", "slip_velocity")`` exactly when the hand sends it.
     """
 
     batch_locked = True
@@ -95,6 +101,7 @@ class HardwareHandEnv(EnvBase):
         takeover: bool = False,
         dtype: torch.dtype = torch.float32,
         device: str | torch.device = "cpu",
+        taxels: bool = False,
     ):
         super().__init__(device=device, batch_size=torch.Size([]))
         self.description = load_hand(hand)
@@ -108,6 +115,17 @@ class HardwareHandEnv(EnvBase):
         )
         welcome = self.client.connect()
         self._check_welcome(welcome)
+        self.sensors = tuple(str(k) for k in welcome.get("sensors") or ())
+        self.has_slip = "slip" in self.sensors
+        if taxels and not self.has_slip:
+            self.client.close()
+            raise HardwareError(
+                "taxels",
+                f"env.kwargs.taxels: the hand at {self.client.address} sends no slip velocity "
+                f"(its welcome announces {list(self.sensors)}, protocol version "
+                f"{self.client.version}): a hand with taxel arrays, a sim server with --taxels, "
+                "or taxels=false",
+            )
         timing = welcome["timing"]
         self.window = int(timing["window"])
         self.control_period = float(timing["control_period"])
@@ -141,6 +159,7 @@ class HardwareHandEnv(EnvBase):
             self.window, self.n_fingers, self.description.num_joints,
             limits["max_linear_velocity"], limits["max_angular_velocity"],
             limits["max_grasp_force"], self.dtype, privileged=self.privileged_keys,
+            slip=self.has_slip,
         )  # fmt: skip
         for name, spec in specs.items():
             setattr(self, name, spec)
@@ -200,10 +219,28 @@ class HardwareHandEnv(EnvBase):
         def d64(x):
             return torch.as_tensor(np.asarray(x), dtype=torch.float64)
 
-        force, position = self.kinematics.to_world(
-            d64(obs["qpos"]), d64(obs["force"]), d64(obs["location"]),
-            d64(obs["base_position"]), d64(obs["base_quaternion"]),
-        )  # fmt: skip
+        slip = None
+        if not self.has_slip:
+            force, position = self.kinematics.to_world(
+                d64(obs["qpos"]), d64(obs["force"]), d64(obs["location"]),
+                d64(obs["base_position"]), d64(obs["base_quaternion"]),
+            )  # fmt: skip
+        else:
+            # to_world's products, with the same fingertip rotations for the slip velocity
+            kin = self.kinematics
+            pos, rot = kin.fingertip_frames(
+                d64(obs["qpos"]), d64(obs["base_position"]), d64(obs["base_quaternion"])
+            )
+
+            def rotate(x):
+                return (rot @ x.to(kin.dtype).unsqueeze(-1)).squeeze(-1)
+
+            force = rotate(d64(obs["force"]))
+            position = pos + rotate(d64(obs["location"]))
+            # an announced field missing from one observation (a dropped sensor): NaN
+            local = obs.get("slip")
+            local = np.full((w, f, 3), np.nan) if local is None else np.asarray(local, float)
+            slip = rotate(d64(local))
 
         def t(x):
             return torch.as_tensor(x, device=self.device).to(self.dtype)
@@ -220,18 +257,16 @@ class HardwareHandEnv(EnvBase):
             privileged[key] = t(value.reshape(shape))
         if privileged:
             privileged["grasp_duration"] = t([self._held_time])
+        tactile = {
+            "force": t(force),
+            "position": t(position),
+            "contact": torch.as_tensor(np.asarray(obs["contact"], dtype=bool), device=self.device),
+            "time": t(np.asarray(obs["time"], float)),
+        }
+        if slip is not None:
+            tactile["slip_velocity"] = t(slip)
         out = TensorDict(
-            {
-                "tactile": {
-                    "force": t(force),
-                    "position": t(position),
-                    "contact": torch.as_tensor(
-                        np.asarray(obs["contact"], dtype=bool), device=self.device
-                    ),  # fmt: skip
-                    "time": t(np.asarray(obs["time"], float)),
-                },
-                "proprio": {"qpos": t(np.asarray(obs["qpos"][-1], float))},
-            },
+            {"tactile": tactile, "proprio": {"qpos": t(np.asarray(obs["qpos"][-1], float))}},
             batch_size=(),
             device=self.device,
         )
@@ -250,7 +285,9 @@ class HardwareHandEnv(EnvBase):
     def __repr__(self) -> str:
         return (
             f"{type(self).__name__}(address={self.client.address}, hand={self.description.name}, "
-            f"window={self.window}, fingers={self.n_fingers}, realtime={self.realtime})"
+            f"window={self.window}, fingers={self.n_fingers}, realtime={self.realtime}"
+            + (", slip" if self.has_slip else "")
+            + ")"
         )
 
 
@@ -306,6 +343,7 @@ def make_env(
     size: tuple[float, ...] | None = None,
     friction: float | None = None,
     com_offset: tuple[float, float, float] | None = None,
+    taxels: bool = False,
     **kwargs,
 ) -> HardwareHandEnv:
     """Factory for :class:`HardwareHandEnv` (the ``env.factory`` of ``recipes/env/hardware*``).
@@ -318,10 +356,17 @@ def make_env(
     hand without a scale: the weighed ``mass`` is not reported, and a spawned sim server runs
     with ``--no-truth``. ``shape``, ``size``, ``friction`` and ``com_offset`` (the task's object)
     go to a spawned sim server; a real hand's object is what it is, and they are ignored.
+    ``taxels=True`` gives a spawned sim server taxel arrays (``serve sim --taxels``), and on any
+    hand requires the slip velocity (see :class:`HardwareHandEnv`).
     """
     process = None
     if not isinstance(truth, bool):
         raise ValueError(f"env.kwargs.truth must be true or false, got {truth!r}")
+    if not isinstance(taxels, bool):
+        raise ValueError(
+            f"env.kwargs.taxels must be true or false on a hardware env (a spawned sim server's "
+            f"arrays are the default ones), got {taxels!r}"
+        )
     if spawn is not None:
         if spawn != "sim":
             raise ValueError(f"spawn must be 'sim' or None, got {spawn!r}")
@@ -329,6 +374,8 @@ def make_env(
                 "--sensor", sensor or "ideal", *(server_args or [])]  # fmt: skip
         if not truth:
             args.append("--no-truth")
+        if taxels:
+            args.append("--taxels")
         if "--max-finger-force" not in args:
             # the thumb's target is 1.5 F*: under the server's default 15 N finger limit every F*
             # above 10 N would be scaled down here and not in env=sim (measured at F* = 14 N: the
@@ -348,7 +395,7 @@ def make_env(
         mass = None
     try:
         env = HardwareHandEnv(address=address, hand=hand, mass=mass, motion=motion,
-                              duration=duration, seed=seed, **kwargs)  # fmt: skip
+                              duration=duration, seed=seed, taxels=taxels, **kwargs)  # fmt: skip
     except BaseException:
         if process is not None:
             process.stop()

@@ -4,6 +4,12 @@ Every message is one msgpack map with at least ``v`` (protocol version) and ``ty
 as ``{"nd": [dtype, shape], "b": raw little-endian bytes}``. This module encodes, decodes and
 validates messages; it knows nothing of sockets (``client.py``, ``server.py``).
 
+Version 2 adds optional fields to version 1 (:data:`ADDED_IN`: an observation's ``slip``, the
+fingertips' slip velocity; a welcome's ``sensors``, the optional fields the server sends) and
+nothing else, so both versions are decoded: a version-2 peer talks version 1 to a version-1 peer
+(:func:`encode` with ``version=1`` leaves the added fields out), and a session speaks the version
+of its ``hello``.
+
 Validation is strict and total: :func:`decode` either returns a message whose fields have the
 declared types and shapes, or raises :class:`ProtocolError` with a machine-readable ``code`` and a
 message naming the field. Nothing a peer sends can raise anything else.
@@ -21,6 +27,7 @@ __all__ = [
     "MAX_MESSAGE_BYTES",
     "MAX_STRING",
     "PROTOCOL_VERSION",
+    "SUPPORTED_VERSIONS",
     "TOKEN_ENV",
     "ErrorCode",
     "ProtocolError",
@@ -29,7 +36,10 @@ __all__ = [
     "error_message",
 ]
 
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = 2
+SUPPORTED_VERSIONS = (1, 2)  # decoded; replies go out in the request's version
+# fields of a message type that version 2 added (a version-1 encoding leaves them out)
+ADDED_IN = {2: {"observation": ("slip",), "welcome": ("sensors",)}}
 # an observation window of a 5-finger hand at 1 kHz is ~60 KiB; anything above this is refused
 MAX_MESSAGE_BYTES = 1 << 20
 # every string field of every message, error replies included, is at most this many characters
@@ -106,9 +116,30 @@ def _unpack_array(d: dict, field: str) -> np.ndarray:
     return np.frombuffer(raw, dtype=dtype).reshape(spec[1]).astype(_DTYPES[spec[0]])
 
 
-def encode(msg: dict) -> bytes:
-    """One message -> bytes (``v`` is added)."""
-    return msgpack.packb({"v": PROTOCOL_VERSION, **msg}, default=_pack_default, use_bin_type=True)
+def encode(msg: dict, version: int = PROTOCOL_VERSION) -> bytes:
+    """One message -> bytes (``v`` is added): in ``version`` (one of :data:`SUPPORTED_VERSIONS`),
+    without the fields later versions added."""
+    if version not in SUPPORTED_VERSIONS:
+        raise ValueError(f"cannot encode protocol version {version!r}; {SUPPORTED_VERSIONS}")
+    later = {
+        f for v, added in ADDED_IN.items() if v > version for f in added.get(msg.get("type"), ())
+    }
+    body = {k: val for k, val in msg.items() if k not in later and k != "v"}
+    return msgpack.packb({"v": version, **body}, default=_pack_default, use_bin_type=True)
+
+
+def peek_version(data) -> int:
+    """The protocol version of a message to answer in: its own ``v`` when that is a version this
+    side speaks, else 1 (every version reads version 1: what a refusal of an unknown version, or
+    of bytes that are no message, is sent in)."""
+    if not isinstance(data, bytes | bytearray | memoryview) or len(data) > MAX_MESSAGE_BYTES:
+        return 1
+    try:
+        msg = msgpack.unpackb(data, raw=False, strict_map_key=True)
+    except Exception:  # noqa: BLE001 - garbage: answer in the oldest version
+        return 1
+    v = msg.get("v") if isinstance(msg, dict) else None
+    return v if type(v) is int and v in SUPPORTED_VERSIONS else 1
 
 
 def bounded(text: str, limit: int = MAX_STRING) -> str:
@@ -157,6 +188,7 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
         "limits": "map",
         "privileged": "list",
         "mode": "map",
+        "sensors": "list?",  # version 2: optional observation fields sent, e.g. ["slip"]
     },  # fmt: skip
     "observation": {
         "seq": "int",
@@ -174,6 +206,9 @@ _SCHEMAS: dict[str, dict[str, Any]] = {
         "applied": "map",
         "status": "map",
         "privileged": "map?",
+        # version 2: the slip velocity of the object on each pad (fingertip frame, m/s), from a
+        # taxel array; NaN from a sensor that drops out, like force
+        "slip": ("array?", (None, None, 3), "nan"),
     },
     "error": {"code": "str", "message": "str", "ref": "int?"},
     "goodbye": {},
@@ -271,12 +306,13 @@ def decode(data: bytes, expect: tuple[str, ...] | None = None) -> dict:
     if not isinstance(msg, dict):
         raise ProtocolError(ErrorCode.MALFORMED, "message is not a map")
     version = msg.get("v")
-    # exactly the int 1: True and 1.0 compare equal to 1 in Python but are other types
-    if type(version) is not int or version != PROTOCOL_VERSION:
+    # exactly an int: True and 1.0 compare equal to 1 in Python but are other types
+    if type(version) is not int or version not in SUPPORTED_VERSIONS:
         raise ProtocolError(
             ErrorCode.VERSION,
             f"protocol version {type(version).__name__} {_quote(version)}, this side speaks "
-            f"{PROTOCOL_VERSION} (an integer): update the older of client and server",
+            f"{' and '.join(map(str, SUPPORTED_VERSIONS))} (an integer): update the older of "
+            "client and server",
         )
     mtype = msg.get("type")
     if type(mtype) is not str or mtype not in _SCHEMAS:
@@ -286,7 +322,10 @@ def decode(data: bytes, expect: tuple[str, ...] | None = None) -> dict:
             ErrorCode.UNKNOWN_TYPE, f"message type {mtype!r} not accepted here (want {expect})"
         )
     out = {"v": version, "type": mtype}
+    later = {f for v, added in ADDED_IN.items() if v > version for f in added.get(mtype, ())}
     for name, kind in _SCHEMAS[mtype].items():
+        if name in later:  # not a field of this message's version: ignored, like any other
+            continue
         value = _check_field(msg, name, kind, mtype)
         if isinstance(value, dict):
             try:

@@ -10,7 +10,9 @@ records::
     {"t": ..., "dir": "internal", "peer": "", "msg": ...}      # a period the watchdog ran
     {"t": ..., "dir": "summary", ...counts}                     # written when the server closes
 
-The first record is a header ``{"recording": 2, "created": ..., "server": ..., "hand": {...}}``.
+The first record is a header ``{"recording": 2, "created": ..., "server": ..., "hand": {...}}``
+(also the timing, privileged keys, limits and, since protocol version 2, ``sensors``: the optional
+observation fields the server sent, e.g. ``["slip"]``). Messages of both protocol versions decode.
 Only the session owner's traffic is recorded in full: peers that never said ``hello`` (or were
 refused) leave at most :data:`MAX_FOREIGN_RECORDS` small records and a count, never their bytes.
 

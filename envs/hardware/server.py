@@ -37,6 +37,7 @@ import zmq
 from envs.hardware.hands import HandDescription, load_hand
 from envs.hardware.protocol import (
     MAX_STRING,
+    PROTOCOL_VERSION,
     REQUESTS,
     TOKEN_ENV,
     ErrorCode,
@@ -44,6 +45,7 @@ from envs.hardware.protocol import (
     decode,
     encode,
     error_message,
+    peek_version,
 )
 from envs.hardware.recording import RecordingError, SessionRecorder, episodes, read_recording
 
@@ -203,6 +205,10 @@ class SimBackend:
     (an empty list in ``welcome``), and ``lost`` only when fewer than two fingertips touch for a
     whole control period (the tactile rule a real hand's driver can apply), not from the
     simulator's slip. A client's loop then runs exactly as it would on a real hand.
+
+    ``taxels``: the fingertips are taxel arrays (``envs.shadow_hand.taxels``; true or a
+    ``TaxelConfig``): the readings are theirs, and every observation carries ``slip`` (the slip
+    velocity, fingertip frame; ``sensors = ["slip"]``, announced in ``welcome``).
     """
 
     def __init__(
@@ -216,6 +222,7 @@ class SimBackend:
         no_truth: bool = False,
         shape: str | None = None,
         com_offset: tuple[float, float, float] | None = None,
+        taxels=None,
     ):
         from envs.shadow_hand.env import make_env
 
@@ -224,7 +231,10 @@ class SimBackend:
         self.env = make_env(
             mass=mass, size=size, friction=friction, sensor=sensor,
             task=_task_config(control_rate, sensor_rate), shape=shape, com_offset=com_offset,
+            taxels=taxels,
         )  # fmt: skip
+        # optional observation fields this backend sends (protocol version 2)
+        self.sensors = ["slip"] if self.env.has_taxels else []
         self.description: HandDescription = load_hand("shadow")
         names = self.env.physics.index.hand_joint_names
         if tuple(names) != self.description.joints:
@@ -266,6 +276,9 @@ class SimBackend:
         from envs.shadow_hand.env import quat_rotate
 
         force, location, contact = self.env.read_sensors(obs)
+        # the taxels' slip velocity, its noise drawn right after the other readings' (as the
+        # direct env draws it)
+        slip = {"slip": self.env.read_slip(obs, contact)} if self.sensors else {}
         if self.no_truth:
             # what the fingertips report, not the simulator's slip: the driver's own loss rule
             lost = bool((np.asarray(contact).sum(-1) < 2).all())
@@ -274,11 +287,12 @@ class SimBackend:
                 "contact": contact, "qpos": obs["joint_positions"],
                 "qvel": obs["joint_velocities"], "base_position": obs["base_position"],
                 "base_quaternion": obs["base_quaternion"], "lost": lost,
-                "applied_finger_forces": self.env.finger_targets, "privileged": {},
+                "applied_finger_forces": self.env.finger_targets, "privileged": {}, **slip,
             }  # fmt: skip
         q = obs["object_quaternion"]
         vel = obs["object_velocity"]
         return {
+            **slip,
             "time": obs["tactile_time"],
             "force": force,
             "location": location,
@@ -342,6 +356,10 @@ class ReplayBackend:
         self.episodes = [ep for ep in episodes(records) if ep]
         if not self.episodes:
             raise RecordingError(f"{path}: the recording holds no episode")
+        # the slip velocity is served when every recorded observation has it (a session of a
+        # taxel hand in protocol version 2); a recording without it plays back without it
+        every = all(msg.get("slip") is not None for ep in self.episodes for msg in ep)
+        self.sensors = ["slip"] if every else []
         self._check_episodes(path)
         self.loop = loop
         self._next_episode = 0
@@ -363,6 +381,7 @@ class ReplayBackend:
                     and msg["time"].shape == (w,)
                     and msg["base_position"].shape[0] == w == msg["base_quaternion"].shape[0]
                     and isinstance(applied, np.ndarray) and applied.shape == (f,)
+                    and (not self.sensors or msg["slip"].shape == (w, f, 3))
                 )  # fmt: skip
                 if not ok:
                     raise RecordingError(
@@ -391,10 +410,9 @@ class ReplayBackend:
         self._k += 1
         return self._replayed(self._episode[self._k])
 
-    @staticmethod
-    def _replayed(msg: dict) -> dict:
+    def _replayed(self, msg: dict) -> dict:
         keys = ("time", "force", "location", "contact", "qpos", "qvel", "base_position",
-                "base_quaternion")  # fmt: skip
+                "base_quaternion", *self.sensors)  # fmt: skip
         out = {k: np.array(msg[k]) for k in keys}  # copies: the server may clip them
         out["lost"] = bool(msg["status"].get("lost"))
         out["applied_finger_forces"] = np.asarray(msg["applied"]["finger_forces"], dtype=float)
@@ -528,6 +546,11 @@ class HandServer:
         self.socket.bind(self.cfg.address)
         self.endpoint = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
         self._envelope: list[bytes] = []
+        # optional observation fields the backend sends (version 2; a real hand's driver may
+        # give ``sensors``): sent to version-2 sessions, announced in their welcome
+        self.sensors = [str(k) for k in getattr(backend, "sensors", None) or []]
+        self._version = PROTOCOL_VERSION  # of the request being answered
+        self._session_version = PROTOCOL_VERSION  # of the owner's hello
         self.recorder = None
         if self.cfg.record_dir:
             stamp = time.strftime("%Y%m%d-%H%M%S")
@@ -535,7 +558,7 @@ class HandServer:
             self.recorder = SessionRecorder(path, {
                 "server": SERVER_NAME, "hand": backend.description.summary(),
                 "timing": backend.timing, "privileged": backend.privileged,
-                "limits": self.cfg.limits(),
+                "limits": self.cfg.limits(), "sensors": list(self.sensors),
             })  # fmt: skip
         self.owner: bytes | None = None
         self.session = ""
@@ -618,6 +641,8 @@ class HandServer:
         try:
             msg = decode(raw, expect=REQUESTS)
         except ProtocolError as e:
+            # answered in the request's version if this side speaks it, else version 1
+            self._version = peek_version(raw)
             reply = self._error(e.code, e.message, None)
             if owned and self.recorder is not None:
                 self.recorder.rejected(peer, e.code, len(raw))
@@ -625,6 +650,7 @@ class HandServer:
             elif not owned:
                 self._foreign(peer, e.code, raw)
             return reply
+        self._version = msg["v"]
         if owned and self.recorder is not None:
             self.recorder.incoming(peer, self._redacted(msg, raw))
         try:
@@ -654,12 +680,13 @@ class HandServer:
     def _redacted(msg: dict, raw: bytes) -> bytes:
         """What the recording keeps of a request: the raw bytes, except a hello's token."""
         if msg["type"] == "hello" and msg.get("token") is not None:
-            return encode({**{k: v for k, v in msg.items() if k != "v"}, "token": "<redacted>"})
+            return encode({**msg, "token": "<redacted>"}, msg["v"])
         return raw
 
     def _error(self, code, message, ref) -> bytes:
         self.stats["errors"] += 1
-        return encode(error_message(code, message, ref))  # bounded: never echoes unbounded input
+        # bounded: never echoes unbounded input
+        return encode(error_message(code, message, ref), self._version)
 
     def _dispatch(self, peer: bytes, msg: dict) -> bytes:
         mtype = msg["type"]
@@ -676,7 +703,7 @@ class HandServer:
         if mtype == "bye":
             self._go_safe("bye")  # an episode left running ends in the safe state
             self.owner = None
-            return encode({"type": "goodbye"})
+            return encode({"type": "goodbye"}, self._version)
         seq = msg["seq"]
         if seq == self._last_seq and self._last_reply is not None:
             return self._last_reply  # a retried request: the same reply, not a second action
@@ -718,6 +745,7 @@ class HandServer:
         self._owner_seen = time.monotonic()
         self._timed_out = False
         self.session = uuid.uuid4().hex[:12]
+        self._session_version = msg["v"]  # the session speaks its hello's version
         self._last_seq, self._last_reply = -1, None
         return encode({
             "type": "welcome", "session": self.session, "server": SERVER_NAME,
@@ -727,7 +755,8 @@ class HandServer:
                      "safe_state": cfg.safe_state, "backend": type(self.backend).__name__,
                      "auth": "token" if cfg.token is not None else "none",
                      "session_timeout": cfg.session_timeout},
-        })  # fmt: skip
+            "sensors": list(self.sensors),
+        }, self._session_version)  # fmt: skip
 
     def _go_safe(self, reason: str) -> None:
         """End a running episode through the safe state: one period at zero motion with the
@@ -894,7 +923,7 @@ class HandServer:
             self.stats["served_clipped"] += int(over.sum())
 
     def _observation(
-        self, seq, obs, applied, reset=False, missed=0, internal=None, received=None
+        self, seq, obs, applied, reset=False, missed=0, internal=None, received=None, version=None
     ) -> bytes:
         forces = np.minimum(np.asarray(obs["applied_finger_forces"], dtype=float),
                             self.cfg.max_finger_force)  # fmt: skip
@@ -914,7 +943,8 @@ class HandServer:
                        "force_release": bool(obs.get("force_release", False)),
                        "force_limit_end": bool(obs.get("force_limit_end", False))},
             "privileged": obs.get("privileged") or None,
-        })  # fmt: skip
+            "slip": obs.get("slip") if "slip" in self.sensors else None,
+        }, self._version if version is None else version)  # fmt: skip
 
     # --- watchdog (real-time servers) ---
     def _safe_command(self) -> tuple[float | None, np.ndarray | None]:
@@ -968,7 +998,8 @@ class HandServer:
             self.state = "ended"
         applied = {"velocity": np.zeros(6), "grasp_force": None, "clamped": False,
                    "limited": limited, "force_scale": scale}  # fmt: skip
-        raw = self._observation(-1, obs, applied, internal=reason or kind)
+        raw = self._observation(-1, obs, applied, internal=reason or kind,
+                                version=self._session_version)  # fmt: skip
         # a hand left in its safe state keeps running; its first periods are recorded, not
         # hours of them
         if self.recorder is not None and self._safe_run <= MAX_RECORDED_SAFE_PERIODS:
@@ -995,6 +1026,12 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--com-offset", type=float, nargs=3, default=None,
                    help="sim: object centre of mass from the grasp centre, m")  # fmt: skip
     p.add_argument("--sensor", default="ideal", choices=("ideal", "realistic"))
+    p.add_argument(
+        "--taxels",
+        action="store_true",
+        help="sim: the fingertips are taxel arrays; observations carry their slip velocity "
+        "(protocol version 2)",
+    )
     p.add_argument(
         "--no-truth",
         action="store_true",
@@ -1077,6 +1114,7 @@ def main(argv: list[str] | None = None) -> int:
                 control_rate=args.control_rate,
                 sensor_rate=args.sensor_rate,
                 no_truth=args.no_truth,
+                taxels=args.taxels or None,
             )
         else:
             if not args.recording:

@@ -217,6 +217,7 @@ class TaxelGrid:
         self._pos = np.zeros((w, k, 3))
         self._frame = np.zeros((w, k, 9))
         self._efc = np.zeros((w, k, 3))  # contact-frame force (normal, friction) per contact
+        self._active = np.zeros((w, k), dtype=bool)  # has those force rows
         self._cvel = np.zeros((w, len(self._bodies), 6))
         self._com = np.zeros((w, len(self._bodies), 3))
         self.truncated = 0  # samples with more contacts than the buffer holds (the rest dropped)
@@ -239,7 +240,12 @@ class TaxelGrid:
             self._pos[k, :n] = con.pos[:n]
             self._frame[k, :n] = con.frame[:n]
             # elliptic cones: the first 3 rows of a contact are its force in the contact frame
-            self._efc[k, :n] = data.efc_force[con.efc_address[:n, None] + _ROWS]
+            # (a contact without them, excluded or frictionless, is dropped in read())
+            adr = con.efc_address[:n]
+            self._active[k, :n] = (adr >= 0) & (con.dim[:n] >= 3)
+            rows = np.clip(adr[:, None] + _ROWS, 0, max(data.nefc - 1, 0))
+            if data.nefc:
+                self._efc[k, :n] = data.efc_force[rows]
 
     # --- per window ---
     def read(self, pad_x: np.ndarray, pad_r: np.ndarray) -> dict[str, np.ndarray]:
@@ -259,7 +265,7 @@ class TaxelGrid:
         tip1, tip2 = self._tip_of_body[body[:, 0]], self._tip_of_body[body[:, 1]]
         first = (tip1 >= 0) & (body[:, 1] == self._object_body)  # the fingertip is geom1
         second = (tip2 >= 0) & (body[:, 0] == self._object_body)
-        keep = first | second
+        keep = (first | second) & self._active[ws, ks]
         ws, ks, first = ws[keep], ks[keep], first[keep]
         tip = np.where(first, tip1[keep], tip2[keep])
         force = np.zeros((w * f, n * 3))

@@ -5,6 +5,8 @@ factory: envs.hardware.env:make_env
 sensor: ideal        # the sim server's fingertip sensor model: ideal | realistic
 kwargs:
   truth: true        # false: no ground truth at all (no weighed mass; sim server --no-truth)
+  taxels: false      # true: the sim hand's fingertips are taxel arrays (serve sim --taxels), and
+                     # the env emits their slip velocity ("tactile", "slip_velocity")
   hand: shadow
   spawn: sim
   server_args: []    # extra `torchrl-energy serve sim` options, e.g. ["--record", "runs/rec"]
