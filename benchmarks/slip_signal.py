@@ -19,6 +19,10 @@ their slip velocity against the object's motion, and what they cost.
    factor with taxels over the median without (``--repeats``, at least 3).
 4. ``--calibrate``: the taxel ``gain`` that makes the arrays agree with the contact sensor on
    average (least squares over static holds at F* = 4, 8 and 14 N; ``TaxelConfig.gain``).
+5. ``builtin``: why not MuJoCo's built-in ``tactile`` sensor (``envs/shadow_hand/taxels.py``):
+   an 8 x 6 ``plate`` mesh on each pad in the same static holds (F* = 8 and 14 N): taxels with a
+   nonzero depth and their summed depth beside the contact sensor's force; and a box sliding on
+   a flat pad at a known velocity: the sensor's two tangential channels against that velocity.
 
     python benchmarks/slip_signal.py [--quick] [--repeats 3] [--calibrate] [--out benchmarks/out]
 
@@ -147,7 +151,7 @@ def dynamic_slip(force: float = DYNAMIC_FORCE, seed: int = 0, max_steps: int = 2
         locations.append(obs["taxel_location"])
         contacts.append(obs["taxel_contact"])
         if obs["lost"][0]:
-            lost_at = (k + 1) * env.control_period
+            lost_at = round((k + 1) * env.control_period, 3)
             break
     slip, loc, contact = (np.concatenate(x) for x in (slips, locations, contacts))
     c_obj, r_obj, x_tip, r_tip = (np.array([p[i] for p in poses]) for i in range(4))
@@ -189,6 +193,101 @@ def dynamic_slip(force: float = DYNAMIC_FORCE, seed: int = 0, max_steps: int = 2
         ],
         "mean_speed_mm_s": {"taxels": float(a.mean() * 1000), "reference": float(b.mean() * 1000)},
         "max_speed_mm_s": {"taxels": float(a.max() * 1000), "reference": float(b.max() * 1000)},
+    }
+
+
+def builtin_tactile(forces=(8.0, 14.0), rows: int = 8, cols: int = 6) -> dict:
+    """MuJoCo's built-in ``tactile`` sensor on this scene (see the module docstring, item 5)."""
+    import xml.etree.ElementTree as ET
+
+    import mujoco
+
+    from envs.shadow_hand.grasp_pose import PAD_LOCAL, PAD_NORMAL_LOCAL
+    from envs.shadow_hand.physics import GraspPhysics
+    from envs.shadow_hand.scene import SceneConfig, build_scene_xml
+    from envs.shadow_hand.task import GraspEnvironment, GraspTask, TaskConfig
+
+    scene = SceneConfig(mass=MASS)
+    root = ET.fromstring(build_scene_xml(scene))
+    # a flat plate of rows x cols vertices over 16 x 12 mm on each pad, tangent at its pad point
+    half = 0.0005  # the plate sits at -half along its geom's z
+    ET.SubElement(root.find("asset"), "mesh", name="plate", builtin="plate",
+                  params=f"{rows} {cols}", scale=f"0.008 0.006 {half}")  # fmt: skip
+    fingers = ("th", "ff", "mf")
+    for f in fingers:
+        body = next(b for b in root.iter("body") if b.get("name") == f"robot0:{f}distal")
+        inward = -PAD_NORMAL_LOCAL[f]
+        x = np.array([0.0, 0.0, 1.0])  # along the finger
+        rot = np.stack([x, np.cross(inward, x), inward], 1)  # geom z into the finger
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, rot.reshape(-1))
+        pos = PAD_LOCAL[f] + half * inward
+        ET.SubElement(body, "geom", name=f"plate_{f}", type="mesh", mesh="plate", contype="0",
+                      conaffinity="0", mass="0", group="4", pos=" ".join(map(str, pos)),
+                      quat=" ".join(map(str, quat)))  # fmt: skip
+        ET.SubElement(root.find("sensor"), "tactile", name=f"plate_{f}", geom=f"plate_{f}",
+                      mesh="plate")  # fmt: skip
+    xml = ET.tostring(root, encoding="unicode")
+    n = rows * cols
+    hold = {}
+    for force in forces:
+        physics = GraspPhysics.from_xml_string(xml)
+        physics.legacy_step = False
+        task = GraspTask(physics, scene, TaskConfig(), random=0)
+        env = GraspEnvironment(physics, task, time_limit=25.0, control_timestep=0.1)
+        env.reset()
+        for _ in range(10):
+            ts = env.step(np.array([0.0] * 6 + [force]))
+        m, d = physics.model.ptr, physics.data.ptr
+        depth = []
+        for f in fingers:
+            adr = m.sensor_adr[mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_SENSOR, f"plate_{f}")]
+            depth.append(d.sensordata[adr : adr + n].copy())
+        depth = np.array(depth)
+        hold[f"{force:g}"] = {
+            "contact_force_N": np.round(
+                np.linalg.norm(ts.observation["tactile_force"][-1], axis=-1), 2
+            ).tolist(),
+            "taxels_with_depth": (depth > 0).sum(-1).tolist(),
+            "depth_sum_um": np.round(depth.sum(-1) * 1e6, 0).tolist(),
+            "depth_max_um": np.round(depth.max(-1) * 1e6, 0).tolist(),
+        }
+    return {"static_hold": hold, "sliding": _builtin_sliding()}
+
+
+def _builtin_sliding() -> dict:
+    """A 2 x 2 cm box pressed on a flat pad carrying a 5 x 5 ``plate`` sensor, pushed along the
+    pad: its velocity in the pad frame against the sensor's two tangential channels (mean over
+    the taxels in contact)."""
+    import mujoco
+
+    xml = """<mujoco><option timestep="0.002" cone="elliptic" gravity="0 0 0"/>
+      <asset><mesh name="plate" builtin="plate" params="5 5" scale="0.03 0.03 0.002"/></asset>
+      <worldbody>
+        <body name="pad"><geom type="box" size="0.03 0.03 0.002" friction="0.05"/>
+          <geom name="surface" type="mesh" mesh="plate" contype="0" conaffinity="0"
+                pos="0 0 0.004" mass="0"/></body>
+        <body name="box" pos="0.01 0 0.0069"><freejoint/>
+          <geom type="box" size="0.01 0.01 0.005" mass="0.1" friction="0.05"/></body>
+      </worldbody>
+      <sensor><tactile geom="surface" mesh="plate"/></sensor></mujoco>"""
+    m = mujoco.MjModel.from_xml_string(xml)
+    d = mujoco.MjData(m)
+    for _ in range(100):
+        d.xfrc_applied[2, :3] = [0.1, 0.05, -2.0]  # pressed down, pushed along x and y
+        mujoco.mj_step(m, d)
+    n = m.mesh_vertnum[0]
+    depth, t1, t2 = d.sensordata[:n], d.sensordata[n : 2 * n], d.sensordata[2 * n : 3 * n]
+    on = depth > 0
+    vel = np.zeros(6)
+    mujoco.mj_objectVelocity(m, d, mujoco.mjtObj.mjOBJ_BODY, 2, vel, 0)
+    return {
+        "box_velocity_mm_s": np.round(vel[3:] * 1000, 2).tolist(),
+        "channels_mm_s": [
+            round(float(t1[on].mean()) * 1000, 2),
+            round(float(t2[on].mean()) * 1000, 2),
+        ],  # fmt: skip
+        "taxels_in_contact": int(on.sum()),
     }
 
 
@@ -249,7 +348,8 @@ def main(argv: list[str] | None = None) -> dict:
         s.pop("arrays")
     dynamic = dynamic_slip()
     rt = realtime(5.0 if args.quick else 25.0, args.repeats)
-    result = {"static": static, "dynamic": dynamic, "realtime": rt}
+    builtin = builtin_tactile()
+    result = {"static": static, "dynamic": dynamic, "realtime": rt, "builtin": builtin}
     if args.calibrate:
         result["calibration"] = calibrate()
     name = "slip_signal_quick.json" if args.quick else "slip_signal.json"
@@ -264,6 +364,13 @@ def main(argv: list[str] | None = None) -> dict:
           f"(instant {dynamic['slip_speed_corr_instant']:.3f}) over {dynamic['samples']} "
           f"samples")  # fmt: skip
     print(f"real-time factor: {rt['realtime_factor']} -> ratio {rt['taxel_realtime_ratio']}")
+    for force, h in builtin["static_hold"].items():
+        print(f"built-in tactile sensor, hold at F* = {force} N: taxels with depth "
+              f"{h['taxels_with_depth']} of 48 (thumb, first, middle), summed depth "
+              f"{h['depth_sum_um']} um at {h['contact_force_N']} N")  # fmt: skip
+    sl = builtin["sliding"]
+    print(f"built-in tactile sensor, sliding at {sl['box_velocity_mm_s']} mm/s: tangential "
+          f"channels {sl['channels_mm_s']} mm/s")  # fmt: skip
     summary = {
         "taxel_force_rel_err": round(max(s["force_rel_err"] for s in static), 4),
         "taxel_position_err_mm": round(max(s["position_err_mm"] for s in static), 3),

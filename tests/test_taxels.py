@@ -168,3 +168,19 @@ def test_taxel_option_from_the_recipes_and_its_errors():
         with pytest.raises(ConfigError, match="env.kwargs") as info:
             make_base_env(cfg, seed=0)
         assert match in str(info.value) and "\n" not in str(info.value)
+
+
+def test_the_builtin_tactile_sensor_is_what_the_taxels_docstring_says():
+    """Why the arrays are built from contacts (``envs/shadow_hand/taxels.py``): MuJoCo's own
+    ``tactile`` sensor on flat plates at the pads reads the plates' tilt, not the load, and its
+    tangential channels are unsigned and miss one slip axis."""
+    out = slip_signal.builtin_tactile()
+    hold = out["static_hold"]["8"]
+    assert hold["taxels_with_depth"][2] == 0  # the middle finger holds 6.8 N and reads nothing
+    assert hold["taxels_with_depth"][1] <= 2 and hold["depth_max_um"][1] > 500  # tilt, not load
+    force = np.array(out["static_hold"]["14"]["contact_force_N"]) / hold["contact_force_N"]
+    depth = np.array(out["static_hold"]["14"]["depth_sum_um"][:2]) / hold["depth_sum_um"][:2]
+    assert (np.abs(depth - force[:2]) > 0.2).all()  # summed depth does not follow the force
+    sliding = out["sliding"]
+    v, channels = np.array(sliding["box_velocity_mm_s"]), np.array(sliding["channels_mm_s"])
+    assert v[0] > 15 and np.allclose(channels, np.abs(v[1:]), atol=0.5)  # x slip: not read

@@ -22,24 +22,27 @@ the contact location (the taxels' normal-force-weighted centroid), contact (any 
 and the slip velocity: the normal-force-weighted mean of the taxels' sliding velocities.
 
 Why not MuJoCo's built-in ``tactile`` sensor (``mjSENS_TACTILE``, measured with MuJoCo 4.1 on
-this scene; ``benchmarks/slip_signal.py`` repeats the first two measurements):
+this scene; ``benchmarks/slip_signal.py`` repeats the measurements, its ``builtin`` entry):
 
 * it samples the *rigid* interpenetration depth at its mesh vertices. MuJoCo's stiff contacts
   here penetrate 0.05-0.2 mm (about 5e4 N/m per contact), so on these 7-9 mm radius pads the
-  penetrated patch is 1-2 mm across, below a taxel pitch: with an 8 x 6 ``plate`` mesh on each
-  pad, in a static hold at F* = 8 N the middle finger's 48 taxels all read 0, the first
-  finger's 2 (159 and 843 um: the flat plate's tilt against the face, not the load), the
-  thumb's 32 (a 0-330 um ramp, the same tilt). Summed depth does not follow the force (first
-  finger: 1.0 mm at 7.1 N, 1.4 mm at 12.5 N), so no pressure model calibrates on it;
+  penetrated patch is 1-2 mm across, below a taxel pitch. With an 8 x 6 ``plate`` mesh (16 x 12
+  mm) tangent at each pad, in a static hold at F* = 8 N the middle finger's 48 taxels all read
+  0, the first finger's 2 (up to 835 um: the flat plate's tilt against the face, not the load),
+  the thumb's 32 (up to 324 um, the same tilt). The summed depth does not follow the force
+  (first finger 0.98 mm at 7.1 N, 1.44 mm at 12.5 N; middle finger 0 at 6.8 N, 0.17 mm at
+  12.9 N), so no pressure model calibrates on it;
 * its two tangential channels are unsigned speeds ``|v . t1|``, ``|v . t2|``, no direction,
   and on a ``plate`` mesh they are the slip along one plate axis and the speed along the plate
-  normal: a slip of (20.7, 10.4, 0.2) mm/s in the plate frame read as (10.4, 0.2) mm/s;
+  normal: a box sliding at (20.9, 10.4, 0.2) mm/s in the plate frame reads (10.4, 0.2) mm/s;
 * it needs a ``mesh`` geom per pad and an SDF octree on any mesh object (the prism).
 
-The grid here keeps what the built-in sensor measures (per taxel: load from the contact, and the
-relative sliding velocity) and gives it the spatial extent, sign and direction a real fingertip
-array reports. It changes nothing in the simulation: the force controllers still close their
-loops on the contact sensor, so an env with taxels runs the very same physics as one without.
+The grid here reads per taxel what the built-in sensor aims at, the contact's load and the
+relative sliding velocity, from the constraint forces and the bodies' velocities instead of the
+rigid depth, with the spatial extent, sign and direction a real fingertip array reports. No
+per-taxel depth is reported (MuJoCo's rigid penetration is not a skin's, above): the pressure
+is. It changes nothing in the simulation: the force controllers still close their loops on the
+contact sensor, so an env with taxels runs the very same physics as one without.
 """
 
 from __future__ import annotations
