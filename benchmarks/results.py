@@ -55,6 +55,7 @@ BENCHMARKS = {
     "planner": ([], ["--quick"]),
     "learning": (["--quick", "--whole-runs"], ["--quick"]),
     "hardware_loop": ([], ["--quick"]),
+    "slip_signal": (["--calibrate"], ["--quick"]),
     "study": (["--seeds", "20"], ["--quick"]),
     "comparison": ([], ["--quick"]),
     "dynamic_comparison": (["--tier", "dynamic"], ["--tier", "dynamic", "--quick"]),
@@ -152,8 +153,8 @@ def collect_ablations(out: Path, data: Path) -> dict:
     (the dynamic tier's ``full`` variant from the method comparison's runs)."""
     seeds = ablations.SEEDS.split(",")
     found = ablations.load(str(out / "ablations"), ablations.TIERS, ablations.VARIANTS, seeds)
-    if not found:
-        return {}
+    if not any(v != "full" for variants in found.values() for v in variants):
+        return {}  # the method comparison's Energy-Tactile runs alone are no ablation
     runs = {tier: {v: {t: [_trim(r) for r in rs] for t, rs in by.items()}
                    for v, by in variants.items()} for tier, variants in found.items()}  # fmt: skip
     plan = {"tiers": {k: list(v) for k, v in ablations.TIERS.items()},
@@ -463,6 +464,11 @@ HEADLINES = {
     "learning": [("wall time of a whole 10-trial learning run, one core (s)", "wall_s_whole_run",
                   "< 60"),
                  ("wall time of a --quick run (to its first 25 s grasp, s)", "wall_s_per_run", "")],
+    "slip_signal": [("taxel force vs contact sensor, static hold (rel. error)",
+                     "taxel_force_rel_err", "<= 0.05"),
+                    ("taxel slip speed vs object sliding (correlation)", "slip_speed_corr",
+                     ">= 0.9"),
+                    ("real-time factor with taxels / without", "taxel_realtime_ratio", ">= 0.5")],
     "hardware_loop": [("sustained loop rate (Hz)", "rate_hz", ">= 100"),
                       ("protocol round trip p99 (ms)", "p99_ms", "< 5"),
                       ("force-limit violations", "force_limit_violations", "0")],
@@ -488,6 +494,28 @@ def render_headlines(data: Path) -> str:
             lines.append(f"| {name} | {label} | {value} | {target} | `{rec['command']}` | "
                          f"{rec['machine']}, {rec['date']} |")  # fmt: skip
     return "\n".join(lines)
+
+
+def render_slip_signal(data: Path) -> str:
+    rec = json.loads((data / "bench" / "slip_signal.json").read_text())
+    r = rec["result"]
+    rt = r["realtime_factor"]
+    return "\n".join([
+        f"`{rec['command']}` on {rec['machine']} ({rec['date']}):", "",
+        "| measurement | value | target |", "|---|---|---|",
+        f"| taxel total force vs the contact sensor, static holds at 6 and 10 N (largest relative "
+        f"error of the force vector, any fingertip and sample) | {r['taxel_force_rel_err']:.1%} | "
+        "<= 5% |",
+        f"| taxel contact position vs the contact sensor, same holds (largest) | "
+        f"{r['taxel_position_err_mm']:.2f} mm | <= 1 mm |",
+        f"| slip speed in the static holds (largest) | {r['static_slip_mm_s']:.2f} mm/s | ~0 |",
+        f"| slip speed vs the object's own sliding at the pads, `dyn_zlift_900g` at 5 N "
+        f"(correlation; at matched 20 ms bandwidth / single sample) | {r['slip_speed_corr']:.3f} / "
+        f"{r['slip_speed_corr_instant']:.3f} | >= 0.9 |",
+        f"| real-time factor with taxels / without, same 25 s trial (median of 3) | "
+        f"{r['taxel_realtime_ratio']:.2f} ({rt['taxels']:g} / {rt['contact_sensor']:g}) | >= 0.5 |",
+        ] + (["", f"Taxel gain calibrated against the contact sensor (holds at 4, 8, 14 N): "
+              f"{r['gain']:.4f}."] if "gain" in r else []))  # fmt: skip
 
 
 def render_hardware(data: Path) -> str:
@@ -815,6 +843,7 @@ def render(data: Path, results: Path) -> list[str]:
         "learning": lambda: render_learning(data),
         "speed": lambda: render_speed(data),
         "hardware": lambda: render_hardware(data),
+        "slip_signal": lambda: render_slip_signal(data),
         "study": lambda: render_study(data, results.parent),
         "comparison": lambda: render_comparison(data),
         "fixed_force_dynamic": lambda: render_fixed_force_dynamic(data, results.parent),
@@ -827,8 +856,8 @@ def render(data: Path, results: Path) -> list[str]:
              "fixed_force_creep": "fixed_force_creep.json",
              "dynamic_comparison": "dynamic_comparison_runs.json",
              "ablations": "ablation_runs.json"}  # fmt: skip
-    needs.update({k: f"bench/{k}.json" for k in ("sim_speed", "mass_estimate", "model",
-                                                  "planner", "learning")})  # fmt: skip
+    bench = ("sim_speed", "mass_estimate", "model", "planner", "learning", "slip_signal")
+    needs.update({k: f"bench/{k}.json" for k in bench})
     needs["speed"] = "bench/before_after.json"
     for key, fn in renderers.items():
         if key in needs and not (data / needs[key]).exists():
