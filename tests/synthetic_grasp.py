@@ -24,6 +24,7 @@ class SyntheticGrasp(EnvBase):
         super().__init__(batch_size=torch.Size([]))
         self.duration, self.control_period, self.best = duration, control_period, best
         self._steps = 0
+        self.received: list[torch.Tensor] = []  # every action the env was stepped with
         f32 = torch.float32
         self.observation_spec = Composite(
             tactile=Composite(time=Unbounded((1,), dtype=f32)),
@@ -60,6 +61,7 @@ class SyntheticGrasp(EnvBase):
         return out
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        self.received.append(tensordict["action"].clone())
         force = float(tensordict["action"][6])
         self._steps += 1
         out = self._observation(force)

@@ -164,7 +164,7 @@ def _distill(argv: list[str]) -> int:
         help="rounds of DAgger: the policy drives, the planner labels what it visits",
     )
     p.add_argument("--dagger-trials", type=int, default=1, help="trials per DAgger round")
-    p.add_argument("--epochs", type=int, default=300)
+    p.add_argument("--steps", type=int, default=2000, help="Adam steps of behaviour cloning")
     p.add_argument("--hidden", default="64,64", help="hidden layer widths (64,64)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-latency", action="store_true", help="skip the latency comparison")
@@ -175,7 +175,7 @@ def _distill(argv: list[str]) -> int:
     hidden = tuple(int(h) for h in args.hidden.split(",") if h)
     echo = lambda m: print(m, file=sys.stderr)  # noqa: E731 - the JSON line goes to stdout
     try:
-        path, meta = distill(args.run_dir, out=args.out, hidden=hidden, epochs=args.epochs,
+        path, meta = distill(args.run_dir, out=args.out, hidden=hidden, steps=args.steps,
                              labels=args.labels, dagger=args.dagger,
                              dagger_trials=args.dagger_trials, seed=args.seed,
                              echo=echo)  # fmt: skip

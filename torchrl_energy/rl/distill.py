@@ -223,31 +223,48 @@ def _control(cfg: TrainConfig, floor: float | None = None, initial: float | None
 
 
 class DistilledNet(nn.Module):
-    """Standardised observation -> tanh MLP -> a in [-1, 1] (``GraspForceControl``'s action).
+    """The distilled policy: a change of the force applied last (the observation's last entry,
+    N) of at most ``step`` N, from a tanh MLP of the standardised observation, as
+    ``GraspForceControl``'s action a in [-1, 1] (the requested F* over ``force_bounds``). A
+    decision of the planner is a small change of the force applied last (the rate limits bound
+    it), so the net learns that change, not the force itself; it holds the force at first.
 
     Examples:
         >>> import torch
         >>> from torchrl_energy.rl.distill import DistilledNet, fused
-        >>> net = DistilledNet(obs_dim=24, hidden=(16, 16))
+        >>> net = DistilledNet(obs_dim=24, hidden=(16, 16), force_bounds=(0.5, 15.0), step=4.0)
         >>> x = torch.randn(5, 24)
-        >>> net(x).shape, bool((net(x).abs() <= 1).all())
+        >>> x[:, -1] = 7.75  # the force applied last, N: the middle of the bounds
+        >>> a = net(x)
+        >>> a.shape, bool((a.abs() <= 4.0 / 7.25 + 1e-6).all())  # within +-step of it
         (torch.Size([5, 1]), True)
-        >>> torch.allclose(fused(net)(x), net(x))  # the deployed form: standardisation folded in
+        >>> torch.allclose(fused(net)(x), a)  # the deployed form: standardisation folded in
         True
     """
 
-    def __init__(self, obs_dim: int, hidden=(64, 64)):
+    def __init__(self, obs_dim: int, hidden=(64, 64), force_bounds=(0.5, 15.0), step: float = 4.0):
         super().__init__()
-        layers: list[nn.Module] = [Standardize(obs_dim)]
+        self.std = Standardize(obs_dim)
+        layers: list[nn.Module] = []
         width = obs_dim
         for h in hidden:
             layers += [nn.Linear(width, h), nn.Tanh()]
             width = h
-        layers += [nn.Linear(width, 1), nn.Tanh()]
-        self.net = nn.Sequential(*layers)
+        layers.append(nn.Linear(width, 1))
+        self.mlp = nn.Sequential(*layers)
+        with torch.no_grad():  # hold the force applied last until trained
+            layers[-1].weight.mul_(0.01)
+            layers[-1].bias.zero_()
+        f_min, f_max = (float(f) for f in force_bounds)
+        # a = alpha F + gamma maps [f_min, f_max] onto [-1, 1]
+        self.register_buffer("alpha", torch.tensor(2.0 / (f_max - f_min)))
+        self.register_buffer("gamma", torch.tensor(-2.0 * f_min / (f_max - f_min) - 1.0))
+        self.register_buffer("step", torch.tensor(float(step)))
 
     def forward(self, observation: torch.Tensor) -> torch.Tensor:
-        return self.net(observation)
+        change = torch.tanh(self.mlp(self.std(observation))) * self.step
+        requested = observation[..., -1:] + change
+        return torch.clamp(requested * self.alpha + self.gamma, -1.0, 1.0)
 
 
 def _projected_loss(y, label, lo, hi, tol: float = 1e-4):
@@ -262,18 +279,22 @@ def _projected_loss(y, label, lo, hi, tol: float = 1e-4):
     return torch.where(at_lo & at_hi, torch.zeros_like(loss), loss).mean()
 
 
-def fit(net: DistilledNet, control: GraspForceControl, data: PlannerData, epochs: int = 300,
-        lr: float = 3e-3, batch: int = 256, seed: int = 0) -> dict:  # fmt: skip
-    """Behaviour cloning with the projected loss (module docstring); returns the fit's figures on
-    ``data``: the mean and 95th-percentile |F* - label| (N) of the projected prediction, and the
-    same for holding the force applied last (the rate limits' trivial policy)."""
+def fit(net: DistilledNet, control: GraspForceControl, data: PlannerData, steps: int = 2000,
+        lr: float = 1e-2, batch: int = 256, seed: int = 0) -> dict:  # fmt: skip
+    """Behaviour cloning with the projected loss (module docstring): ``steps`` Adam steps on
+    minibatches of ``batch`` steps (every step of ``data`` once per pass); returns the fit's
+    figures on ``data``: the mean and 95th-percentile |F* - label| (N) of the projected
+    prediction, and the same for holding the force applied last (the rate limits' trivial
+    policy)."""
     g = torch.Generator().manual_seed(seed)
-    if not bool(net.net[0].fitted):
-        net.net[0].fit_into(data.observation, net.net[1])
+    if not bool(net.std.fitted):
+        net.std.fit_into(data.observation, net.mlp[0])
     opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.CosineAnnealingLR(opt, max(1, steps))
     n = len(data)
     label, lo, hi = data.force, data.lo, data.hi
-    for _ in range(epochs):
+    done = 0
+    while done < steps:
         perm = torch.randperm(n, generator=g)
         for i in range(0, n, batch):
             idx = perm[i : i + batch]
@@ -282,6 +303,10 @@ def fit(net: DistilledNet, control: GraspForceControl, data: PlannerData, epochs
             opt.zero_grad()
             loss.backward()
             opt.step()
+            sched.step()
+            done += 1
+            if done >= steps:
+                break
     return accuracy(net, control, data)
 
 
@@ -306,13 +331,15 @@ def module_of(net: DistilledNet) -> TensorDictModule:
 
 
 @torch.no_grad()
-def fused(net: DistilledNet) -> nn.Sequential:
-    """The same function without the standardisation layer (folded into the first linear
-    layer): two ops fewer per call."""
-    std, first, *rest = (copy.deepcopy(m) for m in net.net)
+def fused(net: DistilledNet) -> DistilledNet:
+    """The same function with the standardisation folded into the first linear layer (two ops
+    fewer per call)."""
+    out = copy.deepcopy(net)
+    first, std = out.mlp[0], out.std
     first.bias.sub_((first.weight / std.scale) @ std.loc)
     first.weight.div_(std.scale)
-    return nn.Sequential(first, *rest)
+    out.std = nn.Identity()
+    return out
 
 
 def make_distilled_env(cfg: TrainConfig, meta: dict, seed: int | None = None):
@@ -362,8 +389,8 @@ def _rollout_data(run, net, control, trials: int, seed: int, cfg=None) -> tuple[
     return out, rows
 
 
-def distill(run_dir: str | Path, out: str | Path | None = None, hidden=(64, 64), epochs: int = 300,
-            labels: str = "recorded", dagger: int = 0, dagger_trials: int = 1, seed: int = 0,
+def distill(run_dir: str | Path, out: str | Path | None = None, hidden=(64, 64), steps: int = 2000,
+            labels: str = "planner", dagger: int = 0, dagger_trials: int = 1, seed: int = 0,
             echo=print) -> tuple[Path, dict]:  # fmt: skip
     """Distill a finished learning run's planner (module docstring) into ``out`` (default
     ``RUN_DIR/distilled.pt``); returns the path and the fit's figures."""
@@ -381,8 +408,10 @@ def distill(run_dir: str | Path, out: str | Path | None = None, hidden=(64, 64),
         labels = "planner"
     floor = run.planner.f_min
     control = _control(cfg, floor=floor, initial=run.planner.initial_force)
-    net = DistilledNet(data.observation.shape[-1], hidden)
-    stats = {"bc": fit(net, control, data, epochs=epochs, seed=seed)}
+    p = cfg.planner
+    step = 2 * max(p.max_force_change, p.max_force_decrease)
+    net = DistilledNet(data.observation.shape[-1], hidden, (p.force_min, p.force_max), step)
+    stats = {"bc": fit(net, control, data, steps=steps, seed=seed)}
     echo(f"behaviour cloning: {json.dumps(stats['bc'])}")
     for r in range(dagger):
         visited, rows = _rollout_data(run, net, control, dagger_trials, seed=50_000 + 100 * r)
@@ -390,7 +419,7 @@ def distill(run_dir: str | Path, out: str | Path | None = None, hidden=(64, 64),
         data = data.cat(visited)
         stats[f"dagger_{r + 1}"] = {
             "rollouts": rows,
-            **fit(net, control, data, epochs=max(1, epochs // 2), seed=seed + r),
+            **fit(net, control, data, steps=max(1, steps // 2), seed=seed + r),
         }
         echo(f"DAgger round {r + 1}: the policy held {[x['grasp_duration'] for x in rows]} s; "
              f"refit on {len(data)} steps: mae {stats[f'dagger_{r + 1}']['mae_N']} N")  # fmt: skip
@@ -402,6 +431,8 @@ def distill(run_dir: str | Path, out: str | Path | None = None, hidden=(64, 64),
         "config": dataclasses.asdict(cfg),
         "obs_dim": data.observation.shape[-1],
         "hidden": list(hidden),
+        "force_bounds": [p.force_min, p.force_max],
+        "step": step,
         "labels": labels,
         "dagger": dagger,
         "control_period": cfg.task.control_period,
@@ -427,7 +458,7 @@ def load_distilled(path: str | Path) -> tuple[TensorDictModule, dict]:
     state = torch.load(path, weights_only=False)
     if not isinstance(state, dict) or state.get("version") != VERSION:
         raise CheckpointError(f"{path} is not a distilled policy of this version")
-    net = DistilledNet(state["obs_dim"], state["hidden"])
+    net = DistilledNet(state["obs_dim"], state["hidden"], state["force_bounds"], state["step"])
     net.load_state_dict(state.pop("state_dict"))
     module = TensorDictModule(fused(net), in_keys=[OBSERVATION_KEY], out_keys=["action"])
     return module.eval().requires_grad_(False), state
