@@ -183,3 +183,17 @@ def test_a_ppo_run_writes_the_loops_outputs_and_resumes_after_sigkill(tmp_path, 
     out = capsys.readouterr().out
     (row,) = [json.loads(x) for x in out.splitlines() if x.startswith("{")]
     assert 0 < row["grasp_duration"] <= 1.0 + 1e-6 and row["eval_trial"] == 0
+
+
+def test_the_example_script_trains_a_few_iterations():
+    """examples/ppo_energy_reward.py (the README's own-script example) runs as documented."""
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "ppo_energy_reward.py"
+    spec = importlib.util.spec_from_file_location("ppo_energy_reward", path)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    history = example.main(["--iterations", "2", "--duration", "1.0"])
+    assert [r["iteration"] for r in history] == [0, 1]
+    for r in history:
+        assert r["mean_reward"] < 0 and 0.5 <= r["mean_force_N"] <= 15.0
