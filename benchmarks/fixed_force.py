@@ -24,6 +24,12 @@ finish, and a rerun skips the ones there that were run with the recipe's current
 
 ``--tier creep`` measures the Y-rotate creep of a 0.9 kg box (slip after 25 s at three forces)
 under each physics setting of ``CREEP_SETTINGS`` (``--quick``: two settings, 6 s).
+
+``--tier slip`` reruns the dynamic tier's pairs that have a trial lost after >= 5 s, at the same
+forces, with taxel sensing (``env=sim_taxels``: the same physics, checked trial by trial) and the
+dissipated work P^D in the energy state, and applies the lead-time rule to both signals: the
+energy residual |e| and P^D per step (``slip_analysis``). Trials go to
+``--out``/fixed_force_slip/trials.jsonl and are reused. ``--quick``: one pair.
 """
 
 from __future__ import annotations
@@ -182,18 +188,18 @@ def task_condition(task: str) -> dict:
     return {"motion": dataclasses.asdict(tc.motion), "object": dataclasses.asdict(tc.object)}
 
 
-def _dyn_env(task: str, duration: float):
+def _dyn_env(task: str, duration: float, env: str = "sim"):
     from torchrl_energy.config import load_config
     from torchrl_energy.loop import make_base_env
 
-    key = (task, duration)
+    key = (task, duration, env)
     if key not in _ENVS:
-        cfg = load_config([f"task={task}", f"task.duration={duration}"])
+        cfg = load_config([f"task={task}", f"task.duration={duration}", f"env={env}"])
         _ENVS[key] = (make_base_env(cfg, seed=0), cfg.task)
     return _ENVS[key]
 
 
-def _dyn_trial(args: tuple[str, float, float]) -> dict:
+def _dyn_trial(args: tuple[str, float, float] | tuple[str, float, float, bool]) -> dict:
     """One fixed-F* trial of a dynamic-tier task through the TorchRL env, with the energy
     abstraction applied to the whole rollout (offline: the same keys as online, in one pass).
 
@@ -207,19 +213,21 @@ def _dyn_trial(args: tuple[str, float, float]) -> dict:
     from torchrl_energy.transforms import EnergyAbstraction, residual_vector
 
     torch.set_num_threads(1)
-    task, force, duration = args
-    env, tcfg = _dyn_env(task, duration)
+    task, force, duration, taxels = (*args, False)[:4]
+    env, tcfg = _dyn_env(task, duration, "sim_taxels" if taxels else "sim")
     env.set_seed(0)
     steps = int(round(duration / env.control_period))
     policy = MotionPolicy(env.motion, env.control_period, grasp_force=force)
     start = time.time()
     with torch.no_grad():
-        td = EnergyAbstraction()(env.rollout(steps, policy, break_when_any_done=True))
+        energy = EnergyAbstraction(dissipation=taxels)
+        td = energy(env.rollout(steps, policy, break_when_any_done=True))
     nxt = td["next"]
     slip = nxt["privileged", "slip"].squeeze(-1).double().numpy()
     lost = bool(nxt["terminated"][-1, 0])
     ref = td["energy", "mass_reference"].double()
-    e = (residual_vector(ref) * nxt["energy", "state"].double()).sum(-1)
+    state = nxt["energy", "state"].double()
+    e = (residual_vector(ref, state.shape[-1]) * state).sum(-1)
     e = torch.where(ref.squeeze(-1) > 0, e, torch.zeros_like(e)).abs().numpy()
     valid = nxt["energy", "valid"].squeeze(-1).numpy()
     rel = nxt["energy", "mass"].squeeze(-1).double().numpy()[valid] / tcfg.object.mass - 1
@@ -235,6 +243,16 @@ def _dyn_trial(args: tuple[str, float, float]) -> dict:
         "bias": round(float(np.median(rel)), 5) if valid.sum() > 2 else None,
         "valid_steps": int(valid.sum()),
         "residual": [round(float(x), 6) for x in e],
+        **(
+            {
+                "dissipation": [
+                    round(float(x), 7)
+                    for x in nxt["energy", "dissipated_power"].squeeze(-1).double()
+                ]
+            }
+            if taxels
+            else {}
+        ),  # fmt: skip
         "has_reference": (ref.squeeze(-1) > 0).numpy().astype(int).tolist(),
         "control_period": env.control_period,
         "condition": task_condition(task),
@@ -292,6 +310,57 @@ def _percentile(xs, q: float) -> float:
     return float(np.percentile(np.asarray(xs, dtype=float), q)) if len(xs) else float("inf")
 
 
+def lead_times(trials: list[dict], key: str) -> dict:
+    """The lead-time rule on one pair's trials for the per-step signal ``trials[k][key]``.
+
+    Threshold: the 99th percentile of the signal over the steps (with a mass reference) of the
+    pair's held trials. For each trial lost after >= 5 s, ``lead_times``: from the end of the
+    first step above the threshold to the loss (0 when no step is). ``held_trials_with_alarm``:
+    held trials with a step above it (false alarms, of how many). ``*_after_warmup``: the same
+    with the first ``LEAD_WARMUP_S`` of every trial left out, threshold and alarm alike."""
+    held = [t for t in trials if t["held"]]
+    ref = [e for t in held for e, h in zip(t[key], t["has_reference"], strict=True) if h]
+    threshold = _percentile(ref, LEAD_PERCENTILE)
+    k0 = int(round(LEAD_WARMUP_S / trials[0]["control_period"]))
+    late = [e for t in held for e, h in list(zip(t[key], t["has_reference"],
+                                                  strict=True))[k0:] if h]  # fmt: skip
+    late_threshold = _percentile(late, LEAD_PERCENTILE)
+    leads, lead_rows, false_alarms, late_alarms, late_leads = [], [], [], [], []
+    for t in trials:
+        above = [e > threshold for e in t[key]]
+        first = above.index(True) if any(above) else None
+        late_above = [k for k, e in enumerate(t[key]) if k >= k0 and e > late_threshold]
+        if t["held"]:  # what the same rule says on a trial that was not lost
+            false_alarms.append(first is not None)
+            late_alarms.append(bool(late_above))
+            continue
+        if t["grasp_duration"] < BAND_HELD_S:
+            continue
+        dt = t["control_period"]
+        warned_at = (first + 1) * dt if first is not None else t["grasp_duration"]
+        lead = round(t["grasp_duration"] - warned_at, 2)
+        # the final run of steps above the threshold that reaches the loss (its last or
+        # second-to-last step): from the end of its first step to the loss, like the lead
+        k = len(above) - 1 if above[-1] else len(above) - 2
+        while k >= 0 and above[k]:
+            k -= 1
+        run = t["grasp_duration"] - (k + 2) * dt if k + 1 < len(above) and above[k + 1] else 0
+        leads.append(lead)
+        late_at = (late_above[0] + 1) * dt if late_above else t["grasp_duration"]
+        late_leads.append(round(t["grasp_duration"] - late_at, 2))
+        lead_rows.append({"force": t["force"], "lost_at": t["grasp_duration"], "lead": lead,
+                          "warned": first is not None,
+                          "final_run": round(max(run, 0.0), 2)})  # fmt: skip
+    return {
+        "threshold": threshold if ref else None,
+        "lead_times": leads,
+        "lead_detail": lead_rows,
+        "held_trials_with_alarm": [sum(false_alarms), len(false_alarms)],
+        "lead_times_after_warmup": late_leads,
+        "held_trials_with_alarm_after_warmup": [sum(late_alarms), len(late_alarms)],
+    }
+
+
 def dynamic_analysis(pairs: dict[str, list[dict]], imputed_above_clear: bool = True) -> dict:
     """The tier's figures from each pair's trials (``{task: [trial, ...]}``, see ``_dyn_trial``).
 
@@ -311,39 +380,8 @@ def dynamic_analysis(pairs: dict[str, list[dict]], imputed_above_clear: bool = T
         band = [t["force"] for t in trials
                 if (t["held"] and t["max_slip_mm"] >= BAND_SLIP_MM)
                 or (not t["held"] and t["grasp_duration"] >= BAND_HELD_S)]  # fmt: skip
-        ref = [e for t in held for e, h in zip(t["residual"], t["has_reference"], strict=True)
-               if h]  # fmt: skip
-        threshold = _percentile(ref, LEAD_PERCENTILE)
-        k0 = int(round(LEAD_WARMUP_S / trials[0]["control_period"]))
-        late = [e for t in held for e, h in list(zip(t["residual"], t["has_reference"],
-                                                      strict=True))[k0:] if h]  # fmt: skip
-        late_threshold = _percentile(late, LEAD_PERCENTILE)
-        leads, lead_rows, false_alarms, late_alarms, late_leads = [], [], [], [], []
-        for t in trials:
-            above = [e > threshold for e in t["residual"]]
-            first = above.index(True) if any(above) else None
-            late_above = [k for k, e in enumerate(t["residual"]) if k >= k0 and e > late_threshold]
-            if t["held"]:  # what the same rule says on a trial that was not lost
-                false_alarms.append(first is not None)
-                late_alarms.append(bool(late_above))
-                continue
-            if t["grasp_duration"] < BAND_HELD_S:
-                continue
-            dt = t["control_period"]
-            warned_at = (first + 1) * dt if first is not None else t["grasp_duration"]
-            lead = round(t["grasp_duration"] - warned_at, 2)
-            # the final run of steps above the threshold that reaches the loss (its last or
-            # second-to-last step): from the end of its first step to the loss, like the lead
-            k = len(above) - 1 if above[-1] else len(above) - 2
-            while k >= 0 and above[k]:
-                k -= 1
-            run = t["grasp_duration"] - (k + 2) * dt if k + 1 < len(above) and above[k + 1] else 0
-            leads.append(lead)
-            late_at = (late_above[0] + 1) * dt if late_above else t["grasp_duration"]
-            late_leads.append(round(t["grasp_duration"] - late_at, 2))
-            lead_rows.append({"force": t["force"], "lost_at": t["grasp_duration"], "lead": lead,
-                              "warned": first is not None,
-                              "final_run": round(max(run, 0.0), 2)})  # fmt: skip
+        lead = lead_times(trials, "residual")
+        leads, lead_rows, threshold = lead["lead_times"], lead["lead_detail"], lead["threshold"]
         out_pairs.append({
             "name": name,
             "least_hold_force": least,
@@ -358,10 +396,10 @@ def dynamic_analysis(pairs: dict[str, list[dict]], imputed_above_clear: bool = T
                 and t["grasp_duration"] >= BAND_HELD_S]) else 0.0,
             "lead_times": leads,
             "lead_detail": lead_rows,
-            "residual_threshold": threshold if ref else None,
-            "held_trials_with_alarm": [sum(false_alarms), len(false_alarms)],
-            "lead_times_after_warmup": late_leads,
-            "held_trials_with_alarm_after_warmup": [sum(late_alarms), len(late_alarms)],
+            "residual_threshold": threshold,
+            "held_trials_with_alarm": lead["held_trials_with_alarm"],
+            "lead_times_after_warmup": lead["lead_times_after_warmup"],
+            "held_trials_with_alarm_after_warmup": lead["held_trials_with_alarm_after_warmup"],
             "duration": max(t["duration"] for t in trials),
             "trials": [{k: t[k] for k in ("force", "held", "grasp_duration", "max_slip_mm",
                                           "final_slip_mm", "spread", "bias", "valid_steps")}
@@ -594,6 +632,100 @@ def run_dynamic(args) -> dict:
     return summary
 
 
+# --- the slip signals (``--tier slip``): energy residual and dissipated work, taxel sensing ---
+SLIP_SIGNALS = {"energy": "residual", "dissipation": "dissipation"}
+
+
+def _slip_pair(args: tuple[str, tuple[float, ...], float, str]) -> list[dict]:
+    """The fixed-force trials of one pair again with taxel sensing (same physics), reusing
+    those already in ``log``."""
+    task, forces, duration, log = args
+    done, condition = {}, task_condition(task)
+    if os.path.exists(log):
+        with open(log) as fh:
+            for line in fh:
+                t = json.loads(line)
+                if (t["task"], t["duration"], t.get("condition")) == (task, duration, condition):
+                    done[t["force"]] = t
+    for f in forces:
+        if f not in done:
+            done[f] = _dyn_trial((task, f, duration, True))
+            with open(log, "a") as fh:
+                fh.write(json.dumps(done[f]) + "\n")
+    return [done[f] for f in sorted(forces)]
+
+
+def slip_analysis(pairs: dict[str, list[dict]], contact: dict[str, list[dict]]) -> dict:
+    """Per pair and signal the lead-time rule (:func:`lead_times`), and over the tier the share
+    of lost trials with a lead >= 0.5 s per signal; ``same_physics``: trials whose grasp
+    duration equals the contact-sensor trial's at the same force (taxels change no physics)."""
+    out, shares = [], {}
+    same = [0, 0]
+    for name, trials in pairs.items():
+        by_force = {t["force"]: t for t in contact.get(name, [])}
+        for t in trials:
+            if t["force"] in by_force:
+                same[1] += 1
+                same[0] += abs(by_force[t["force"]]["grasp_duration"] - t["grasp_duration"]) < 1e-9
+        row = {"name": name}
+        for sig, key in SLIP_SIGNALS.items():
+            lead = lead_times(trials, key)
+            row[sig] = {k: lead[k] for k in ("threshold", "lead_times", "held_trials_with_alarm",
+                                              "lead_times_after_warmup",
+                                              "held_trials_with_alarm_after_warmup")}  # fmt: skip
+        out.append(row)
+    for sig in SLIP_SIGNALS:
+        for tag, key in (("", "lead_times"), ("_after_warmup", "lead_times_after_warmup")):
+            xs = [x for p in out for x in p[sig][key]]
+            shares[f"lead_share_0p5s_{sig}{tag}"] = (
+                round(sum(x >= 0.5 for x in xs) / len(xs), 3) if xs else None
+            )
+        for tag, key in (("", "held_trials_with_alarm"),
+                         ("_after_warmup", "held_trials_with_alarm_after_warmup")):  # fmt: skip
+            shares[f"false_alarms_{sig}{tag}"] = [sum(p[sig][key][k] for p in out) for k in (0, 1)]
+    return {"pairs": out, **shares, "lost_trials": sum(len(p["energy"]["lead_times"]) for p in out),
+            "same_physics": same}  # fmt: skip
+
+
+def run_slip(args) -> dict:
+    """The pairs of the dynamic tier with a trial lost after >= 5 s, at the forces of the
+    fixed-force analysis (``benchmarks/out/fixed_force_dynamic/trials.jsonl``), with taxels."""
+    start = time.time()
+    src = os.path.join(args.out, "fixed_force_dynamic", "trials.jsonl")
+    if not os.path.exists(src):
+        raise SystemExit(f"--tier slip needs {src}: run --tier dynamic first")
+    duration = args.duration or 25.0
+    contact: dict[str, dict[float, dict]] = {}
+    with open(src) as fh:
+        for line in fh:
+            t = json.loads(line)
+            if t["duration"] == duration and t.get("condition") == task_condition(t["task"]):
+                contact.setdefault(t["task"], {})[t["force"]] = t
+    tasks = [task for task, ts in contact.items() if any(
+        not t["held"] and t["grasp_duration"] >= BAND_HELD_S for t in ts.values())]  # fmt: skip
+    tasks = sorted(set(tasks) & set(args.pairs.split(","))) if args.pairs else sorted(tasks)
+    if args.quick:
+        tasks = tasks[:1]
+    out = os.path.join(args.out, "fixed_force_slip")
+    os.makedirs(out, exist_ok=True)
+    log = os.path.join(out, "trials.jsonl")
+    jobs = [(t, tuple(sorted(contact[t])), duration, log) for t in tasks]
+    pairs = {}
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        for task, trials in zip(tasks, pool.map(_slip_pair, jobs), strict=True):
+            pairs[task] = trials
+            print(f"{task}: {len(trials)} trials with taxels", flush=True)
+    result = slip_analysis(pairs, {k: list(v.values()) for k, v in contact.items()})
+    result["duration_s"] = duration
+    name = "fixed_force_slip_quick" if args.quick else "fixed_force_slip"
+    with open(os.path.join(args.out, f"{name}.json"), "w") as fh:
+        json.dump(result, fh, indent=1)
+    summary = {k: v for k, v in result.items() if k != "pairs"}
+    summary["wall_s"] = round(time.time() - start, 1)
+    print(json.dumps(summary))
+    return summary
+
+
 # --- Y-rotate creep (``--tier creep``): slip after 25 s vs F* per physics setting ---
 CREEP_MOTION = {"kind": "y_rotate", "period": 0.37, "amplitude_deg": 10.0}
 CREEP_FORCES = (5.0, 15.0)
@@ -723,10 +855,11 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--out", default="benchmarks/out")
     parser.add_argument(
         "--tier",
-        choices=("default", "dynamic", "creep"),
+        choices=("default", "dynamic", "creep", "slip"),
         default="default",
         help="default: 3 masses x 3 motions; dynamic: recipes/task/dyn_*.yaml; creep: Y-rotate "
-        "creep vs F* per physics setting",
+        "creep vs F* per physics setting; slip: the dynamic tier's lost pairs again with taxels, "
+        "lead times of the energy residual and of the dissipated work",
     )
     parser.add_argument("--pairs", default=None, help="--tier dynamic: these tasks (comma list)")
     args = parser.parse_args(argv)
@@ -734,6 +867,8 @@ def main(argv: list[str] | None = None) -> dict:
         return run_dynamic(args)
     if args.tier == "creep":
         return run_creep(args)
+    if args.tier == "slip":
+        return run_slip(args)
     duration = args.duration or (6.0 if args.quick else 25.0)
     forces = QUICK_FORCES if args.quick else FORCES
     os.makedirs(args.out, exist_ok=True)

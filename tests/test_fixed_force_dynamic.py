@@ -51,6 +51,26 @@ def test_analysis_band_least_hold_lead_and_best_fixed_force():
     assert res["lead_share_0p5s"] == 0.5 and res["final_run_share_0p5s"] == 0.5
 
 
+def test_slip_analysis_compares_the_two_signals():
+    """The lead-time rule per signal: the dissipation rises 2 s before the loss while the energy
+    residual stays at its held level; a taxel trial is compared with the contact-sensor one."""
+    quiet = [0.01] * 250
+
+    def trial(force, held, duration, residual, dissipation):
+        return dict(_trial(force, held, duration, 1.0, residual), dissipation=dissipation)
+
+    lost = trial(3.0, False, 12.0, [0.01] * 120, [0.001] * 100 + [0.5] * 20)
+    held = trial(4.0, True, 25.0, quiet, [0.001] * 250)
+    contact = {"a": [_trial(3.0, False, 12.0, 10, [0.01] * 120),
+                     _trial(4.0, True, 24.9, 1.0, quiet)]}  # fmt: skip
+    res = fixed_force.slip_analysis({"a": [lost, held]}, contact)
+    p = res["pairs"][0]
+    assert p["dissipation"]["lead_times"] == [1.9] and p["energy"]["lead_times"] == [0.0]
+    assert res["lead_share_0p5s_dissipation"] == 1.0 and res["lead_share_0p5s_energy"] == 0.0
+    assert res["false_alarms_dissipation"] == [0, 1] and res["lost_trials"] == 1
+    assert res["same_physics"] == [1, 2]  # the held trial's duration differs: flagged
+
+
 @pytest.mark.parametrize("task", fixed_force.dynamic_tasks())
 def test_tier_recipe_within_action_bounds(task):
     from envs.shadow_hand.env import MAX_ANGULAR_VELOCITY, MAX_LINEAR_VELOCITY
