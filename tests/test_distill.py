@@ -13,14 +13,16 @@ from torchrl_energy.cli import main
 from torchrl_energy.config import load_config
 from torchrl_energy.loop import make_env, train
 from torchrl_energy.motion import MotionPolicy
-from torchrl_energy.rl import FORCE_KEY, make_rl_env
+from torchrl_energy.rl import FORCE_KEY, GraspForceControl, make_rl_env
 from torchrl_energy.rl.distill import (
     DistilledNet,
+    PlannerForcePolicy,
     _control,
     compare_latency,
     distill,
     fit,
     load_distilled,
+    make_distilled_env,
     mass_reference,
     observation,
     planner_data,
@@ -81,6 +83,28 @@ def test_behaviour_cloning_reproduces_the_planner_on_its_training_states(run_dir
     assert stats["mae_N"] < 0.5 * stats["hold_last_mae_N"], stats
     # the recorded decisions are the planner's too: its bounds held at every step
     assert float((recorded - data.last).abs().max()) <= run.cfg.planner.max_force_change + 1e-4
+    run.env.close()
+
+
+def test_the_planner_as_a_force_policy_is_the_learning_loops_planner(run_dir):
+    """In the force-control env the distilled policy runs in, the run's planner (through
+    PlannerForcePolicy) chooses the forces it chooses in the learning loop's env: the same trial,
+    step for step, so the two policies are compared under the same limits."""
+    run = restore_run(run_dir)
+    loop_policy = run._policy(run.cfg.loop.trials)
+    run.planner.generator.manual_seed(7)
+    run.env.set_seed(123)
+    ref = run.env.rollout(30, loop_policy, break_when_any_done=True)
+    meta = {"control_period": 0.1, "force_floor": run.planner.f_min,
+            "initial_force": run.planner.initial_force}  # fmt: skip
+    env = make_distilled_env(run.cfg, meta)
+    control = next(t for t in env.transform if isinstance(t, GraspForceControl))
+    run.planner.generator.manual_seed(7)
+    env.set_seed(123)
+    traj = env.rollout(30, PlannerForcePolicy(run.planner, control), break_when_any_done=True)
+    assert traj.shape == ref.shape
+    assert torch.allclose(traj["next", *FORCE_KEY].squeeze(-1), ref["action"][:, 6], atol=1e-4)
+    env.close()
     run.env.close()
 
 

@@ -32,12 +32,13 @@ from pathlib import Path
 
 import torch
 from tensordict import TensorDict, TensorDictBase
-from tensordict.nn import TensorDictModule
+from tensordict.nn import TensorDictModule, TensorDictModuleBase
 from torch import nn
 
 from torchrl_energy.config import LEARNING_METHODS, TrainConfig
 from torchrl_energy.errors import CheckpointError, ConfigError
 from torchrl_energy.rl.control import (
+    FORCE_KEY,
     OBSERVATION_KEY,
     GraspForceControl,
     command_features,
@@ -50,6 +51,7 @@ from torchrl_energy.rl.ppo import Standardize
 __all__ = [
     "DistilledNet",
     "PlannerData",
+    "PlannerForcePolicy",
     "distill",
     "latency",
     "load_distilled",
@@ -181,9 +183,73 @@ def planner_data(run) -> PlannerData:
     return out
 
 
+class PlannerForcePolicy(TensorDictModuleBase):
+    """A learning run's planner as a force-control policy: it reads the force-control env's
+    keys (energy state, mass reference, tactile time, the force applied last), plans from a
+    constant plan at that force (with one knot, the recipes', exactly the warm start the
+    learning loop carries) and writes ``GraspForceControl``'s action for the F* it chose, so the
+    planner and a distilled policy run in the same env, under the same limits.
+
+    Examples:
+        >>> import torch
+        >>> from tensordict import TensorDict
+        >>> from torchrl_energy.models import FourierGaussianModel
+        >>> from torchrl_energy.motion import NominalMotion
+        >>> from torchrl_energy.planners import PMPC
+        >>> from torchrl_energy.rl import GraspForceControl
+        >>> from torchrl_energy.rl.distill import PlannerForcePolicy
+        >>> from torchrl_energy.transforms import MassFluctuationCost
+        >>> g = torch.Generator().manual_seed(0)
+        >>> x = torch.rand(64, 10, generator=g, dtype=torch.float64)
+        >>> u = torch.rand(64, 7, generator=g, dtype=torch.float64) * 15
+        >>> model = FourierGaussianModel(num_features=32, seed=0)
+        >>> _ = model.fit(TensorDict(energy={"state": x}, action=u,
+        ...                          next={"energy": {"state": x + 0.01 * u[:, 6:]}},
+        ...                          batch_size=[64]), optimize=False)
+        >>> motion = NominalMotion("z_lift")
+        >>> planner = PMPC(model, MassFluctuationCost(effort_weight=1.0), motion, horizon=5,
+        ...                force_bounds=(0.5, 15.0), max_force_change=2.0, max_force_decrease=0.5)
+        >>> control = GraspForceControl(motion, 0.1, (0.5, 15.0), 2.0, 0.5)
+        >>> td = TensorDict(energy={"state": x[:2].float(), "mass_reference": torch.ones(2, 1)},
+        ...                 tactile={"time": torch.zeros(2, 1)},
+        ...                 grasp={"force": torch.tensor([[7.0], [3.0]])}, batch_size=[2])
+        >>> a = PlannerForcePolicy(planner, control)(td)["action"]
+        >>> force = control.project(control.requested_force(a), td["grasp", "force"])
+        >>> lo, hi = control.bounds(td["grasp", "force"])  # -0.5 / +2 N from the last force
+        >>> bool(((force >= lo - 1e-5) & (force <= hi + 1e-5)).all())
+        True
+    """
+
+    def __init__(self, planner, control: GraspForceControl):
+        super().__init__()
+        self.planner, self.control = planner, control
+        self.in_keys = [planner.state_key, planner.reference_key, planner.time_key, FORCE_KEY]
+        self.out_keys = ["action"]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        last = tensordict.get(FORCE_KEY).float()
+        batch = last.shape[:-1]
+        plan = last.expand(*batch, self.planner.horizon).clone()
+        td = TensorDict(
+            {
+                "energy": {"state": tensordict.get(self.planner.state_key).float(),
+                           "mass_reference": tensordict.get(self.planner.reference_key).float()},
+                "tactile": {"time": tensordict.get(self.planner.time_key)[..., -1:].float()},
+                "action": torch.zeros(*batch, 7),
+                "planner": {"plan": plan, "has_plan": torch.ones(*batch, 1, dtype=torch.bool)},
+            },
+            batch_size=batch,
+        )  # fmt: skip
+        force = self.planner(td)["action"][..., 6:7].double()
+        tensordict.set("action", self.control.normalized(force).clamp(-1.0, 1.0).to(last.dtype))
+        return tensordict
+
+
 def planner_forces(planner, data: PlannerData, chunk: int = 128, seed: int = 0) -> torch.Tensor:
     """What ``planner`` (a ``PMPC``) chooses on each of ``data``'s steps, warm-started from a
     constant plan at the force applied last (so its rate limits are the step's): [N] N."""
+    if planner.state_key != ("energy", "state"):
+        raise ConfigError("config field 'method.name': distill plans on the energy state")
     planner.generator.manual_seed(seed)
     out = []
     with torch.no_grad():
@@ -202,8 +268,6 @@ def planner_forces(planner, data: PlannerData, chunk: int = 128, seed: int = 0) 
                 },
                 batch_size=[n],
             )  # fmt: skip
-            if planner.state_key != ("energy", "state"):
-                raise ConfigError("config field 'method.name': distill plans on the energy state")
             out.append(planner(td)["action"][:, 6].double())
     return torch.cat(out)
 
@@ -356,8 +420,6 @@ def _rollout_data(run, net, control, trials: int, seed: int, cfg=None) -> tuple[
     """DAgger: ``trials`` trials of the distilled policy, their steps as PlannerData (labels to be
     filled by the planner) and their rows."""
     from torchrl.envs.utils import ExplorationType, set_exploration_type
-
-    from torchrl_energy.rl.control import FORCE_KEY
 
     cfg = run.cfg if cfg is None else cfg
     meta = {"control_period": cfg.task.control_period, "force_floor": control.floor,

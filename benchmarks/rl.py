@@ -1,0 +1,334 @@
+"""The energy reward for model-free RL, and the distilled policy: PPO against the MBRL loop.
+
+For 0.9 kg and the three motions (zlift_900g, xzcircle_900g, yrotate_900g), ``--seeds`` runs of
+each algorithm on the same recipe (energy_tactile, its cost as PPO's reward):
+
+* MBRL: the learning loop, ``--mbrl-trials`` trials each (whole budget, no early stop);
+* PPO: ``torchrl-energy train algo=ppo algo.budget_s=--ppo-budget``.
+
+Their learning curves (grasp duration and mean F* against simulated interaction time, median
+and IQR over seeds) share axes in ``learning_curves.png``. ``*_time_to_25s`` is the interaction
+time to a run's first trial held for the whole trial (median over seeds; null if the median run
+never got there); ``*_final_*`` the mean of a run's last 3 trials (median over seeds);
+``ppo_force_settled_s`` the interaction time after which PPO's mean F* stays within 10% of its
+final value (where it plateaus).
+
+Each MBRL run is then distilled (``torchrl-energy distill``, ``--dagger`` rounds) and the
+distilled policy and the planner it came from run ``--eval-trials`` deterministic trials each in
+the same force-control env (same bounds, floor and starting force), at 10 Hz and at 100 Hz
+(``task.control_period=0.01``: ``env=hardware_sim``, the same simulated hand behind the hardware
+protocol, with 500 Hz fingertip sensors, since the energy abstraction needs >= 3 samples per
+window; rate limits kept in N per second). Both were learned at 10 Hz: the planner's model
+predicts 0.1 s steps, the distilled policy reads energy per second. Latency: a single-sample
+forward of each on one core, in one process, on the run's own states (p50, p99).
+
+    python benchmarks/rl.py [--quick] [--seeds 3] [--ppo-budget 5000] [--mbrl-trials 10]
+                            [--dagger 3] [--eval-trials 3] [--workers 2] [--no-100hz]
+
+Resumable: a finished run (its ``done`` file) is reused, an interrupted one resumed. ``--quick``
+(one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 3 trials, PPO 15 s, one DAgger
+round, one evaluation trial, 1 s at 100 Hz for Z-lift only) runs in ``benchmarks/out/rl_quick``.
+The last line of output is one JSON object.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import statistics
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+
+os.environ.setdefault("MUJOCO_GL", "disable")
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+TASKS = {"z_lift": "zlift_900g", "xz_circle": "xzcircle_900g", "y_rotate": "yrotate_900g"}
+QUIET = ["log.progress=false", "log.rerun=false", "log.plot_every_s=1e9"]
+
+
+def hz100_overrides() -> list[str]:
+    """eval overrides for 100 Hz control: ``recipes/env/hardware_sim.yaml``'s fields, its sim
+    server at 100 Hz control and 500 Hz sensors, ``task.control_period=0.01``."""
+    from omegaconf import OmegaConf
+
+    from torchrl_energy.config import recipes_dir
+
+    rec = OmegaConf.to_container(OmegaConf.load(recipes_dir() / "env" / "hardware_sim.yaml"))
+    kwargs = dict(rec.get("kwargs") or {})
+    kwargs["server_args"] = [*kwargs.get("server_args", []), "--control-rate", "100",
+                             "--sensor-rate", "500"]  # fmt: skip
+    out = [f"env.name={rec['name']}", f"env.factory={rec['factory']}",
+           f"env.sensor={rec['sensor']}"]  # fmt: skip
+    out += [f"env.kwargs.{k}={json.dumps(v)}" for k, v in kwargs.items()]
+    return [*out, "task.control_period=0.01"]
+
+
+def _train(job: tuple) -> dict:
+    """One learning run (MBRL or PPO), reused when finished, resumed when interrupted."""
+    from torchrl_energy.config import load_config, load_saved_config
+    from torchrl_energy.loop import train
+    from torchrl_energy.plots import load_metrics
+
+    algo, task, seed, out, extra = job
+    cfg = load_config([f"task={task}", f"seed={seed}", f"out_dir={out}", f"algo={algo}", *QUIET,
+                       *extra])  # fmt: skip
+    run_dir = os.path.join(out, cfg.run_name)
+    t0 = time.perf_counter()
+    if os.path.exists(os.path.join(run_dir, "done")):
+        metrics = load_metrics(run_dir)
+    else:
+        if os.path.exists(os.path.join(run_dir, "checkpoint.pt")):
+            cfg = load_saved_config(run_dir, echo=lambda *a: None)
+        metrics = train(cfg, echo=lambda *a: None)
+        with open(os.path.join(run_dir, "done"), "w") as fh:
+            fh.write("finished\n")
+    return {"algo": algo, "task": task, "seed": seed, "run_dir": run_dir, "metrics": metrics,
+            "target": cfg.task.duration, "wall_s": round(time.perf_counter() - t0, 1)}  # fmt: skip
+
+
+def _evaluate(job: tuple) -> dict:
+    """Distill one MBRL run, then run the distilled policy and its planner at 10 and 100 Hz."""
+    import torch
+
+    from torchrl_energy.config import load_eval_config
+    from torchrl_energy.rl.control import evaluate
+    from torchrl_energy.rl.distill import (
+        DISTILLED,
+        PlannerForcePolicy,
+        distill,
+        load_distilled,
+        make_distilled_env,
+        restore_run,
+    )
+
+    run_dir, task, seed, dagger, steps, trials, rates, quick = job
+    path = os.path.join(run_dir, DISTILLED)
+    if not os.path.exists(path):
+        distill(run_dir, dagger=dagger, dagger_trials=1 if quick else 2, steps=steps,
+                echo=lambda *a: None)  # fmt: skip
+    policy, meta = load_distilled(path)
+    run = restore_run(run_dir)
+    out = {"task": task, "seed": seed, "distill": {k: v for k, v in meta["stats"]["bc"].items()}}
+    for hz in rates:
+        overrides = [] if hz == 10 else hz100_overrides()
+        if quick:
+            overrides.append(f"task.duration={3.0 if hz == 10 else 1.0}")
+        cfg = load_eval_config(run_dir, overrides)
+        period = cfg.task.control_period
+        scale = period / meta["control_period"]
+        env = make_distilled_env(cfg, meta)
+        control = next(t for t in env.transform if type(t).__name__ == "GraspForceControl")
+        planner = run.planner
+        planner.control_period = period  # its horizon in the control period of this env
+        planner.max_force_change = cfg.planner.max_force_change * scale
+        planner.max_force_decrease = cfg.planner.max_force_decrease * scale
+        n = int(round(cfg.task.duration / period))
+        torch.manual_seed(seed)
+        planner.generator.manual_seed(seed)
+        rows = {"distilled": evaluate(env, policy, trials, n, period, seed=20_000),
+                "planner": evaluate(env, PlannerForcePolicy(planner, control), trials, n, period,
+                                    seed=20_000)}  # fmt: skip
+        env.close()
+        out[f"{hz}hz"] = {k: [{f: r.get(f) for f in ("grasp_duration", "mean_force", "max_slip_mm")}
+                              for r in v] for k, v in rows.items()}  # fmt: skip
+    run.env.close()
+    return out
+
+
+def _latency(run_dir: str) -> dict:
+    from torchrl_energy.rl.distill import compare_latency
+
+    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})  # one core
+    return compare_latency(run_dir, calls=2000, planner_calls=200)
+
+
+def _first_full(rows: list[dict], target: float) -> float:
+    return next((r["interaction_time"] for r in rows if r["grasp_duration"] >= target - 1e-6),
+                math.inf)  # fmt: skip
+
+
+def _tail(rows: list[dict], key: str) -> float:
+    tail = rows[-3:]
+    return sum(r[key] for r in tail) / len(tail)
+
+
+def _settled(rows: list[dict], frac: float = 0.1) -> float | None:
+    """Interaction time after which the running mean F* (5 trials) stays within ``frac`` of its
+    final value."""
+    if len(rows) < 5:
+        return None
+    forces = [r["mean_force"] for r in rows]
+    smooth = [statistics.mean(forces[max(0, i - 4) : i + 1]) for i in range(len(forces))]
+    final = smooth[-1]
+    for i in range(len(smooth)):
+        if all(abs(f - final) <= frac * final for f in smooth[i:]):
+            return rows[i]["interaction_time"]
+    return None
+
+
+def _median(xs):
+    xs = [x for x in xs if x is not None]
+    if not xs:
+        return None
+    m = statistics.median(xs)
+    return None if math.isinf(m) else round(m, 2)
+
+
+def plot_curves(runs: list[dict], path: str) -> None:
+    """Grasp duration and mean F* vs interaction time, MBRL and PPO on the same axes per motion
+    (each run faint; median and IQR over seeds on a common time grid)."""
+    import numpy as np
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(4.3 * len(TASKS), 7.0))
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(2, len(TASKS), squeeze=False)
+    colors = {"mbrl": "tab:blue", "ppo": "tab:orange"}
+    for col, (motion, task) in enumerate(TASKS.items()):
+        for algo in ("mbrl", "ppo"):
+            rs = [r for r in runs if r["task"] == task and r["algo"] == algo and r["metrics"]]
+            if not rs:
+                continue
+            end = max(r["metrics"][-1]["interaction_time"] for r in rs)
+            grid = np.linspace(0, end, 200)
+            for row, key in enumerate(("grasp_duration", "mean_force")):
+                ax = axes[row][col]
+                curves = []
+                for r in rs:
+                    t = np.array([m["interaction_time"] for m in r["metrics"]])
+                    v = np.array([m[key] for m in r["metrics"]], dtype=float)
+                    ax.plot(t, v, "-", color=colors[algo], alpha=0.25, lw=0.8)
+                    idx = np.searchsorted(t, grid, side="right") - 1
+                    curves.append(np.where(idx >= 0, v[idx.clip(0)], np.nan))
+                c = np.array(curves)
+                with np.errstate(all="ignore"):
+                    q1, med, q3 = np.nanpercentile(c, [25, 50, 75], axis=0)
+                ax.plot(grid, med, "-", color=colors[algo], lw=2, label=f"{algo} (median)")
+                ax.fill_between(grid, q1, q3, color=colors[algo], alpha=0.15)
+        for row, label in enumerate(("grasp duration (s)", "mean grasp force F* (N)")):
+            ax = axes[row][col]
+            ax.set_xscale("symlog", linthresh=100.0)
+            ax.set_xlabel("interaction time (s)")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+            if row == 0:
+                ax.set_title(f"0.9 kg {motion}")
+                ax.legend(fontsize=7)
+    fig.savefig(path, dpi=100)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--seeds", type=int, default=None)
+    p.add_argument("--ppo-budget", type=float, default=None, help="s of interaction per PPO run")
+    p.add_argument("--mbrl-trials", type=int, default=None)
+    p.add_argument("--dagger", type=int, default=None, help="DAgger rounds of the distillation")
+    p.add_argument("--eval-trials", type=int, default=None)
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--no-100hz", action="store_true", help="evaluate at 10 Hz only")
+    p.add_argument("--out", default=None)
+    args = p.parse_args(argv)
+    q = args.quick
+    seeds = args.seeds or (1 if q else 3)
+    ppo_budget = args.ppo_budget or (15.0 if q else 5000.0)
+    mbrl_trials = args.mbrl_trials or (3 if q else 10)
+    dagger = args.dagger if args.dagger is not None else (1 if q else 3)
+    eval_trials = args.eval_trials or (1 if q else 3)
+    out = args.out or ("benchmarks/out/rl_quick" if q else "benchmarks/out/rl")
+    os.makedirs(out, exist_ok=True)
+    start = time.time()
+    short = ["task.duration=3.0"] if q else []
+    jobs = [("mbrl", t, s, out, [*short, f"loop.trials={mbrl_trials}", "loop.success_trials=0"])
+            for t in TASKS.values() for s in range(seeds)]  # fmt: skip
+    jobs += [("ppo", t, s, out, [*short, f"algo.budget_s={ppo_budget}"])
+             for t in TASKS.values() for s in range(seeds)]  # fmt: skip
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        runs = list(pool.map(_train, jobs))
+    train_wall = time.time() - start
+    plot_curves(runs, os.path.join(out, "learning_curves.png"))
+    rates = (10,) if args.no_100hz else (10, 100)
+    steps = 500 if q else 2000
+    mbrl = [r for r in runs if r["algo"] == "mbrl"]
+    # --quick: 100 Hz (a sim server behind the hardware protocol) for the first motion only
+    first = next(iter(TASKS.values()))
+    ev_jobs = [(r["run_dir"], r["task"], r["seed"], dagger, steps, eval_trials,
+                rates if not q or r["task"] == first else (10,), q) for r in mbrl]  # fmt: skip
+    with ProcessPoolExecutor(max_workers=args.workers) as pool:
+        evals = list(pool.map(_evaluate, ev_jobs))
+        latency = pool.submit(_latency, mbrl[0]["run_dir"]).result()
+    motions = []
+    for motion, task in TASKS.items():
+        rs = {a: [r for r in runs if r["task"] == task and r["algo"] == a] for a in ("mbrl", "ppo")}
+        target = rs["mbrl"][0]["target"]
+        es = [e for e in evals if e["task"] == task]
+
+        def pooled(hz, who, key, es=es):
+            return _median([row[key] for e in es for row in e[f"{hz}hz"][who]])
+
+        def runs_of(algo, f, rs=rs):
+            return _median([f(r["metrics"]) for r in rs[algo]])
+
+        row = {
+            "motion": motion,
+            "seeds": seeds,
+            "mbrl_time_to_25s": runs_of("mbrl", lambda m, t=target: _first_full(m, t)),
+            "ppo_time_to_25s": runs_of("ppo", lambda m, t=target: _first_full(m, t)),
+            "mbrl_final_duration": runs_of("mbrl", lambda m: _tail(m, "grasp_duration")),
+            "mbrl_final_force": runs_of("mbrl", lambda m: _tail(m, "mean_force")),
+            "ppo_final_duration": runs_of("ppo", lambda m: _tail(m, "grasp_duration")),
+            "ppo_final_force": runs_of("ppo", lambda m: _tail(m, "mean_force")),
+            "ppo_force_settled_s": runs_of("ppo", _settled),
+            "ppo_trials": runs_of("ppo", len),
+            "ppo_lost_trials": sum(not m["held"] for r in rs["ppo"] for m in r["metrics"]),
+            "distilled_final_duration": pooled(10, "distilled", "grasp_duration"),
+            "planner_final_duration": pooled(10, "planner", "grasp_duration"),
+            "distilled_force": pooled(10, "distilled", "mean_force"),
+            "planner_force": pooled(10, "planner", "mean_force"),
+            "distilled_max_slip_mm": pooled(10, "distilled", "max_slip_mm"),
+            "planner_max_slip_mm": pooled(10, "planner", "max_slip_mm"),
+            "distill_mae_N": _median([e["distill"]["mae_N"] for e in es]),
+            "distill_hold_last_mae_N": _median([e["distill"]["hold_last_mae_N"] for e in es]),
+        }
+        if all("100hz" in e for e in es):
+            row["at_100hz"] = {
+                f"{who}_{k}": pooled(100, who, key)
+                for who in ("distilled", "planner")
+                for k, key in (("duration", "grasp_duration"), ("force", "mean_force"),
+                               ("max_slip_mm", "max_slip_mm"))
+            }  # fmt: skip
+        motions.append(row)
+        print(json.dumps(row), flush=True)
+    summary = {
+        "motions": motions,
+        "distilled_p50_ms": latency["distilled"]["p50_ms"],
+        "distilled_p99_ms": latency["distilled"]["p99_ms"],
+        "planner_p50_ms": latency["planner"]["p50_ms"],
+        "planner_p99_ms": latency["planner"]["p99_ms"],
+        "latency_ratio_p50": latency["ratio_p50"],
+        "real_time_at_100hz": {
+            "distilled": latency["distilled"]["p99_ms"] < 10.0,
+            "planner": latency["planner"]["p99_ms"] < 10.0,
+        },  # fmt: skip
+        "seeds": seeds,
+        "mbrl_trials": mbrl_trials,
+        "ppo_budget_s": ppo_budget,
+        "trial_s": 3.0 if q else 25.0,
+        "dagger": dagger,
+        "eval_trials": eval_trials,
+        "train_wall_s": round(train_wall, 1),
+        "wall_s": round(time.time() - start, 1),
+        "curves": os.path.join(out, "learning_curves.png"),
+    }
+    with open(os.path.join(out, "rl.json"), "w") as fh:
+        json.dump({**summary, "evals": evals}, fh, indent=1)
+    print(json.dumps(summary))
+    return summary
+
+
+if __name__ == "__main__":
+    main()
