@@ -106,6 +106,25 @@ def test_model_options_reach_the_model_and_a_run_learns_with_them(tmp_path):
     assert _comparable(old) == _comparable(_identity(load_config(TINY)))
 
 
+@pytest.mark.parametrize("recipe", ["hardware", "hardware_sim"])
+def test_a_hardware_checkpoint_from_before_the_taxels_field_still_resumes(recipe):
+    """env=hardware / hardware_sim gained ``env.kwargs.taxels: false``: a checkpoint written
+    before (its env kwargs without the field) matches today's config, either way round, and one
+    that asks for taxels does not."""
+    import copy
+
+    from torchrl_energy.loop import _comparable, _identity
+
+    now = _identity(load_config(TINY + [f"env={recipe}"]))
+    assert now["env"]["kwargs"]["taxels"] is False
+    old = copy.deepcopy(now)
+    old["env"]["kwargs"].pop("taxels")
+    assert _comparable(old) == _comparable(now)
+    assert _comparable(now) == _comparable(old)
+    taxels = _identity(load_config(TINY + [f"env={recipe}", "env.kwargs.taxels=true"]))
+    assert _comparable(old) != _comparable(taxels)
+
+
 def test_unknown_field_and_unknown_recipe_are_rejected():
     with pytest.raises(ConfigError, match="planner.foo"):
         load_config(["planner.foo=1"])

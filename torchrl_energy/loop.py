@@ -603,6 +603,10 @@ def _comparable(identity: dict) -> dict:
         out["model"] = {**dataclasses.asdict(ModelConfig()), **out["model"]}
     if isinstance(out.get("method"), dict):  # method fields added since (dissipation): the same
         out["method"] = {**dataclasses.asdict(MethodConfig()), **out["method"]}
+    env = out.get("env")
+    if isinstance(env, dict) and isinstance(env.get("kwargs") or {}, dict):
+        # env.kwargs.taxels joined the env recipes (false on the hardware ones): absent is false
+        out["env"] = {**env, "kwargs": {"taxels": False, **(env.get("kwargs") or {})}}
     for name in RESUMABLE:
         group, field = name.split(".")
         out.get(group, {}).pop(field, None)
