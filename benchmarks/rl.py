@@ -184,9 +184,11 @@ def plot_curves(runs: list[dict], path: str) -> None:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(4.3 * len(TASKS), 7.0))
+    fig = Figure(figsize=(4.6 * len(TASKS), 7.0))
     FigureCanvasAgg(fig)
     axes = fig.subplots(2, len(TASKS), squeeze=False)
+    fig.subplots_adjust(left=0.06, right=0.98, bottom=0.08, top=0.94, wspace=0.3, hspace=0.3)
+    end_all = max((r["metrics"][-1]["interaction_time"] for r in runs if r["metrics"]), default=1)
     colors = {"mbrl": "tab:blue", "ppo": "tab:orange"}
     for col, (motion, task) in enumerate(TASKS.items()):
         for algo in ("mbrl", "ppo"):
@@ -211,7 +213,8 @@ def plot_curves(runs: list[dict], path: str) -> None:
                 ax.fill_between(grid, q1, q3, color=colors[algo], alpha=0.15)
         for row, label in enumerate(("grasp duration (s)", "mean grasp force F* (N)")):
             ax = axes[row][col]
-            ax.set_xscale("symlog", linthresh=100.0)
+            if end_all > 1000:  # PPO's budget is many MBRL runs long: both ends readable
+                ax.set_xscale("symlog", linthresh=100.0)
             ax.set_xlabel("interaction time (s)")
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
