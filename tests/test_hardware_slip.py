@@ -195,3 +195,68 @@ def test_spawned_sim_server_with_taxels():
         env.close()
     with pytest.raises(ValueError, match="env.kwargs.taxels must be true or false"):
         make_hardware_env(spawn="sim", taxels={"pitch": 0.002})
+
+
+class MalformedSlipBackend(SimBackend):
+    """A taxel sim hand whose observations carry a wrong-shaped field: one sample of slip, or
+    of contact location, where the window has ten."""
+
+    def __init__(self, field: str, **kwargs):
+        super().__init__(**kwargs)
+        self.field = field
+
+    def step(self, velocity, grasp_force, finger_forces) -> dict:
+        out = super().step(velocity, grasp_force, finger_forces)
+        out[self.field] = np.asarray(out[self.field])[:1]  # [1, F, 3] would broadcast
+        return out
+
+
+@pytest.mark.parametrize("field", ["slip", "location"])
+def test_a_slip_or_location_not_shaped_like_the_window_is_malformed(field):
+    with serving(MalformedSlipBackend(field, mass=0.5, taxels=True)) as server:
+        env = HardwareHandEnv(server.endpoint, hand="shadow", mass=0.5, taxels=True)
+        td = env.reset()
+        with pytest.raises(HardwareError) as info:
+            env.step(td.set("action", torch.tensor([0.0] * 6 + [6.0])))
+        env.close()
+    assert info.value.code == "malformed"
+    assert f"observation.{field} has shape (1, 3, 3), expected (W, F, 3) = (10, 3, 3)" in str(
+        info.value
+    )
+
+
+@pytest.mark.parametrize("required", [True, False])
+def test_a_server_back_without_the_slip_is_refused_until_it_sends_it_again(required):
+    """The hand's server restarts (SessionLost at the next reset) without its taxel arrays, then
+    as a version-1 server: where the env requires the slip velocity (``taxels=True``) or only
+    emitted it so far (its specs promise it), the reset is refused naming env.kwargs.taxels, not
+    run with NaN slip; once the server sends it again, the env runs on."""
+    from test_hardware import _free_port, running
+
+    from envs.hardware.server import ServerConfig
+
+    address = f"tcp://127.0.0.1:{_free_port()}"
+
+    def on(backend, server=HandServer):
+        return running(server(backend, ServerConfig(address=address)))
+
+    with on(SimBackend(mass=0.5, taxels=True)):
+        env = HardwareHandEnv(address, hand="shadow", mass=0.5, taxels=required, seed=3)
+        assert env.has_slip and len(steps(env, 2)) == 2
+    try:
+        with on(SimBackend(mass=0.5)):  # no --taxels
+            for _ in range(2):  # and again at the next reset: no episode without the slip
+                with pytest.raises(HardwareError, match=r"env\.kwargs\.taxels: .*new session "
+                                   r"without the slip velocity .*announces \[\], protocol "
+                                   r"version 2") as info:  # fmt: skip
+                    env.reset()
+                assert info.value.code == "taxels"
+        with on(SimBackend(mass=0.5, taxels=True), VersionOneServer):
+            with pytest.raises(HardwareError, match=r"env\.kwargs\.taxels: .*protocol version 1"):
+                env.reset()
+        with on(SimBackend(mass=0.5, taxels=True)):  # back with its arrays
+            out = steps(env, 2)
+            assert len(out) == 2 and all(td[SLIP].isfinite().all() for td in out)
+            assert env.client.version == 2
+    finally:
+        env.close()

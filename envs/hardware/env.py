@@ -80,7 +80,10 @@ class HardwareHandEnv(EnvBase):
             state first); off: a busy hand is refused.
         taxels: require the hand to send the fingertips' slip velocity (its ``welcome``
             announces ``slip``): refused otherwise. Either way the env emits
-            ``("tactile", "slip_velocity")`` exactly when the hand sends it.
+            ``("tactile", "slip_velocity")`` exactly when the hand sends it. A server that
+            restarts (a new session at the next reset) without the slip velocity, where the env
+            requires or already emitted it, is refused at that reset and every one after until
+            it sends it again (``HardwareError`` naming ``env.kwargs.taxels``).
     """
 
     batch_locked = True
@@ -115,6 +118,7 @@ class HardwareHandEnv(EnvBase):
         )
         welcome = self.client.connect()
         self._check_welcome(welcome)
+        self.taxels = bool(taxels)
         self.sensors = tuple(str(k) for k in welcome.get("sensors") or ())
         self.has_slip = "slip" in self.sensors
         if taxels and not self.has_slip:
@@ -134,6 +138,7 @@ class HardwareHandEnv(EnvBase):
         grace = float(welcome["mode"]["grace"])
         self.command_validity = command_validity or (grace if self.realtime else None)
         self._seed = seed
+        self._refused_session = False
         self._steps = 0
         self._held_time = 0.0
         self._stamp = 0.0
@@ -154,6 +159,36 @@ class HardwareHandEnv(EnvBase):
                 "hand description (hand=...)",
             )
 
+    def _new_session(self) -> None:
+        """Open a new session (``hello``) and check it against the env's (:meth:`_check_session`);
+        a refused one is refused again at every reset until the hand's server sends what the
+        env needs."""
+        self._refused_session = True
+        self._check_session(self.client.connect())
+        self._refused_session = False
+
+    def _check_session(self, welcome: dict) -> None:
+        """A new session's ``welcome`` (the server restarted) against the one the env was built
+        on: the same hand, and the slip velocity still sent wherever the env requires it
+        (``taxels``) or its specs promise it (it emitted the slip before)."""
+        self._check_welcome(welcome)
+        sensors = tuple(str(k) for k in welcome.get("sensors") or ())
+        if self.has_slip and "slip" not in sensors:
+            why = (
+                "env.kwargs.taxels requires it"
+                if self.taxels
+                else "the env emitted ('tactile', 'slip_velocity') in this run and its specs "
+                "promise it"
+            )
+            raise HardwareError(
+                "taxels",
+                f"env.kwargs.taxels: the hand at {self.client.address} came back in a new "
+                f"session without the slip velocity (its welcome announces {list(sensors)}, "
+                f"protocol version {self.client.version}; the session before announced "
+                f"{list(self.sensors)}) and {why}: restart the hand's server with its taxel "
+                "arrays (a sim server with --taxels, protocol version 2), or build a new env",
+            )
+
     def _make_specs(self, limits: dict) -> None:
         specs = grasp_env_specs(
             self.window, self.n_fingers, self.description.num_joints,
@@ -171,10 +206,16 @@ class HardwareHandEnv(EnvBase):
     def _reset(self, tensordict: TensorDictBase | None = None, **kwargs) -> TensorDictBase:
         seed, self._seed = self._seed, None  # seeds the server once, as set_seed seeds a sim
         try:
-            obs = self.client.reset(seed)
-        except SessionLost:
-            self._check_welcome(self.client.connect())  # the server restarted: a new session
-            obs = self.client.reset(seed)
+            if self._refused_session:  # the last new session was refused: try another
+                self._new_session()
+            try:
+                obs = self.client.reset(seed)
+            except SessionLost:
+                self._new_session()  # the server restarted: a new session
+                obs = self.client.reset(seed)
+        except HardwareError:
+            self._seed = seed  # not used: the next reset sends it
+            raise
         self._steps = 0
         self._held_time = 0.0
         out = self._observation(obs)
@@ -214,6 +255,14 @@ class HardwareHandEnv(EnvBase):
                 f"observation window {got} / joints {obs['qpos'].shape} do not match the "
                 f"announced window {w} x {f} fingers x {self.description.num_joints} joints",
             )
+        for name in ("force", "location", "slip"):
+            value = obs.get(name)
+            if value is not None and np.shape(value) != (w, f, 3):
+                raise HardwareError(
+                    "malformed",
+                    f"observation.{name} has shape {tuple(np.shape(value))}, expected "
+                    f"(W, F, 3) = {(w, f, 3)} (the announced window x fingers x 3)",
+                )
         self._stamp = float(obs["stamp"])
 
         def d64(x):
