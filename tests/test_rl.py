@@ -197,3 +197,23 @@ def test_the_example_script_trains_a_few_iterations():
     assert [r["iteration"] for r in history] == [0, 1]
     for r in history:
         assert r["mean_reward"] < 0 and 0.5 <= r["mean_force_N"] <= 15.0
+
+
+def test_a_ppo_checkpoint_from_before_a_new_field_still_matches_and_a_changed_one_does_not():
+    """Fields added to the recipes since a checkpoint was written compare at their defaults; a
+    field the run was started with differently is still a mismatch (and the budget may grow)."""
+    from torchrl_energy.rl.ppo import comparable, identity
+
+    cfg = load_config(TINY)
+    now = identity(cfg)
+    old = json.loads(json.dumps(now))
+    del old["algo"]["epochs"], old["method"]["dissipation"], old["env"]["kwargs"]
+    old["loop"]["trials"] = 99
+    assert comparable(old) != comparable({**old, "algo": {**old["algo"], "epochs": 7}})
+    old["algo"]["epochs"] = now["algo"]["epochs"]  # (TINY sets it: not at its default)
+    assert comparable(old) == comparable(now)
+    changed = json.loads(json.dumps(now))
+    changed["method"]["energy_scale"] = 0.5
+    assert comparable(changed) != comparable(now)
+    grown = load_config([*TINY[:2], "algo.budget_frames=400", *TINY[3:]])
+    assert comparable(identity(grown)) == comparable(now)

@@ -154,6 +154,19 @@ def identity(cfg: TrainConfig) -> dict:
     return out
 
 
+def comparable(ident: dict) -> dict:
+    """A PPO checkpoint's identity with the fields added since it was written at their defaults
+    (the learning loop's rule, ``loop._comparable``, and the same for ``algo``)."""
+    from torchrl_energy.config import AlgoConfig
+    from torchrl_energy.loop import _comparable
+
+    out = _comparable(ident)
+    if isinstance(out.get("algo"), dict):
+        algo = {**dataclasses.asdict(AlgoConfig()), **out["algo"]}
+        out["algo"] = {k: v for k, v in algo.items() if k not in ("budget_s", "budget_frames")}
+    return out
+
+
 class PPORun:
     """One PPO run: build, iterate, checkpoint, resume (see the module docstring)."""
 
@@ -331,10 +344,9 @@ class PPORun:
                 f"checkpoint {path} has version {state.get('version')}, this code reads version "
                 f"{CHECKPOINT_VERSION}: resume it with the release that wrote it, or start over"
             )
-        now = identity(self.cfg)
-        if state["config"] != now:
-            diff = {k: (state["config"].get(k), v) for k, v in now.items()
-                    if state["config"].get(k) != v}  # fmt: skip
+        now, saved = comparable(identity(self.cfg)), comparable(state["config"])
+        if saved != now:
+            diff = {k: (saved.get(k), v) for k, v in now.items() if saved.get(k) != v}
             raise CheckpointError(
                 f"checkpoint {path} was written by another configuration (saved, now): {diff}"
             )
