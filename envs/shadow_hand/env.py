@@ -85,7 +85,8 @@ class ShadowHandGraspEnv(EnvBase):
             given; see ``SceneConfig``).
         motion: the trial's nominal motion, a ``NominalMotion`` or one of its kinds.
         sensor: fingertip sensor model (ideal by default).
-        taxels: fingertip taxel arrays (``True`` for the default ``TaxelConfig``): the tactile
+        taxels: fingertip taxel arrays (``True`` for the default ``TaxelConfig``, or a
+            ``TaxelConfig`` or a dict of its fields, as :func:`taxel_config` takes): the tactile
             keys come from them and ``("tactile", "slip_velocity")`` joins them; ``None`` /
             ``False``: MuJoCo's contact sensors alone. The physics is the same either way.
         seed: seeds the reset jitter and the sensor noise.
@@ -111,7 +112,7 @@ class ShadowHandGraspEnv(EnvBase):
         device: str | torch.device = "cpu",
         shape: str | None = None,
         com_offset: tuple[float, float, float] | None = None,
-        taxels: TaxelConfig | bool | None = None,
+        taxels: TaxelConfig | Mapping | bool | None = None,
     ):
         super().__init__(device=device, batch_size=torch.Size([]))
         obj = {"mass": mass, "size": size, "friction": friction, "shape": shape,
@@ -126,9 +127,7 @@ class ShadowHandGraspEnv(EnvBase):
         self.sensor_cfg = sensor or TactileSensorConfig()
         self.motion = motion if isinstance(motion, NominalMotion) else NominalMotion(motion)
         self.dtype = dtype
-        if taxels is True:
-            taxels = TaxelConfig()
-        self.taxel_cfg: TaxelConfig | None = taxels or None
+        self.taxel_cfg: TaxelConfig | None = taxel_config(taxels)
         self._dm = make_environment(self.scene, self.task_cfg, controller, taxels=self.taxel_cfg)
         self._task = self._dm.task
         grid = self._task.taxels
@@ -352,10 +351,23 @@ class ShadowHandGraspEnv(EnvBase):
             f"{type(self).__name__}(shape={self.scene.shape}, mass={self.scene.mass}, "
             f"friction={self.scene.friction}, motion={self.motion.kind}, "
             f"window={self.window}, fingers={self.n_fingers}, "
-            f"sensor={'ideal' if self.sensor_cfg.ideal else self.sensor_cfg}"
+            f"sensor={_sensor_repr(self.sensor_cfg)}"
             + (f", taxels={self.taxel_cfg}" if self.has_taxels else "")
             + ")"
         )
+
+
+def _sensor_repr(cfg: TactileSensorConfig) -> str:
+    if cfg.ideal:
+        return "ideal"
+    if cfg.ideal_force:  # only the slip velocity is noisy
+        slip = ", ".join(
+            f"{f.name}={getattr(cfg, f.name)}"
+            for f in dataclasses.fields(cfg)
+            if f.name.startswith("slip_") and getattr(cfg, f.name)
+        )
+        return f"ideal force and location ({slip})"
+    return repr(cfg)
 
 
 def make_env(

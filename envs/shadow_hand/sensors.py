@@ -10,9 +10,12 @@ object's pose. This module turns the simulator's exact values into such a readin
 * contact location: white noise, quantised, in the fingertip frame;
 * contact flag: the simulator saw a contact *and* the measured force exceeds a threshold. Without
   contact the sensor still reads its bias and noise, and reports the pad centre as location;
-* slip velocity (taxel sensors only, ``envs.shadow_hand.taxels``): per-episode bias + white noise,
-  quantised, in the fingertip frame, then rotated to the world frame like the force; 0 where the
-  fingertip reports no contact (nothing slides on a pad that touches nothing).
+* slip velocity (taxel sensors only, ``envs.shadow_hand.taxels``): per-episode bias + white noise
+  in the plane tangent to the pad at the load centroid (an array's slip estimate is a sliding
+  velocity along its surface: it has no component along the pad normal, where the large normal
+  force would turn the noise into spurious friction work), quantised, in the fingertip frame,
+  then rotated to the world frame like the force; 0 where the fingertip reports no contact
+  (nothing slides on a pad that touches nothing).
 
 With taxel arrays the exact values are the arrays' readings (total force, load centroid, any
 taxel loaded, mean sliding velocity) rather than MuJoCo's contact sensor; the model is the same.
@@ -46,8 +49,10 @@ class TactileSensorConfig:
         location_noise: white noise std of the contact location on the pad, each axis, m.
         location_resolution: quantisation step of the contact location, m.
         contact_threshold: a contact is reported when the measured force exceeds this, N.
-        slip_noise: white noise std of each slip velocity axis, m/s (taxel sensors).
-        slip_bias: std of a per-episode constant bias of each slip velocity axis, m/s.
+        slip_noise: white noise std of each slip velocity axis, m/s (taxel sensors), in the
+            plane tangent to the pad.
+        slip_bias: std of a per-episode constant bias of each slip velocity axis, m/s, in the
+            plane tangent to the pad.
         slip_resolution: quantisation step of each slip velocity axis, m/s.
     """
 
@@ -73,9 +78,10 @@ class TactileSensorConfig:
         0.05 N force noise, 0.02 N per-episode bias (what is left after taring the sensors before
         the grasp) and 0.01 N resolution per axis, 0.5 mm contact location noise and 0.1 mm
         resolution, contact above 0.1 N; with taxel arrays, 2 mm/s slip velocity noise, 0.5 mm/s
-        per-episode bias and 0.1 mm/s resolution per axis (a slip estimate from a taxel array's
-        shear field at 100 Hz; incipient slip of 1-10 mm/s stands above it). Orders of magnitude
-        of capacitive / optical fingertip sensors; set them from your sensor's datasheet."""
+        per-episode bias (each axis of the pad's tangent plane) and 0.1 mm/s resolution per axis
+        (a slip estimate from a taxel array's shear field at 100 Hz; incipient slip of 1-10 mm/s
+        stands above it). Orders of magnitude of capacitive / optical fingertip sensors; set them
+        from your sensor's datasheet."""
         return cls(
             force_noise=0.05,
             force_bias=0.02,
@@ -90,7 +96,18 @@ class TactileSensorConfig:
 
     @property
     def ideal(self) -> bool:
+        """No noise, bias, quantisation or threshold anywhere (force, location, slip)."""
         return all(getattr(self, f.name) == 0 for f in dataclasses.fields(self))
+
+    @property
+    def ideal_force(self) -> bool:
+        """No noise, bias, quantisation or threshold on the force and the contact location (the
+        slip velocity's fields aside)."""
+        return all(
+            getattr(self, f.name) == 0
+            for f in dataclasses.fields(self)
+            if not f.name.startswith("slip_")
+        )
 
     @property
     def ideal_slip(self) -> bool:
@@ -140,7 +157,8 @@ class TactileSensorModel:
 
         ``window`` holds the task's exact ``tactile_force`` (world), ``tactile_location`` (fingertip
         frame), ``tactile_contact`` and ``pad_rotation`` (world <- fingertip); with taxels, the
-        arrays' ``taxel_total`` (fingertip frame), ``taxel_location`` and ``taxel_contact``.
+        arrays' ``taxel_total`` (fingertip frame), ``taxel_location`` and ``taxel_contact`` (and,
+        for :meth:`measure_slip`, ``tactile_slip`` and ``taxel_normal``).
         """
         cfg = self.cfg
         rot = window["pad_rotation"]
@@ -152,7 +170,7 @@ class TactileSensorModel:
             found = window["tactile_contact"]
             f_local = _einsum("wfji,wfj->wfi", rot, window["tactile_force"])
             loc = window["tactile_location"]
-        if not cfg.ideal:
+        if not cfg.ideal_force:
             if cfg.force_noise > 0:
                 f_local = f_local + rng.normal(0.0, cfg.force_noise, f_local.shape)
             f_local = _quantise(f_local + self._bias, cfg.force_resolution)
@@ -183,17 +201,24 @@ class TactileSensorModel:
         self, window: dict[str, np.ndarray], contact: np.ndarray, rng: np.random.Generator
     ) -> np.ndarray:
         """The slip velocity the taxel arrays report [W, F, 3] (m/s, fingertip frame): the
-        window's exact ``tactile_slip`` with the configured bias, noise and quantisation, and 0
-        where ``contact`` [W, F] (the measured contact, :meth:`measure`'s) is false. Call it
-        after :meth:`measure` on the same window (the noise draws follow its)."""
+        window's exact ``tactile_slip`` with the configured bias and noise in the plane tangent
+        to the pad at the load centroid (the window's ``taxel_normal``), quantised, and 0 where
+        ``contact`` [W, F] (the measured contact, :meth:`measure`'s) is false. Call it after
+        :meth:`measure` on the same window (the noise draws follow its)."""
         if not self.taxels:
-            raise ValueError("these fingertip sensors have no taxels: they measure no slip")
+            raise ValueError(
+                "these fingertip sensors have no taxels, so they measure no slip velocity: "
+                "build the env with taxels=True (env.kwargs.taxels=true, env=sim_taxels)"
+            )
         cfg = self.cfg
         slip = window["tactile_slip"]
         if not cfg.ideal_slip:
+            error = np.broadcast_to(self._slip_bias, slip.shape)
             if cfg.slip_noise > 0:
-                slip = slip + rng.normal(0.0, cfg.slip_noise, slip.shape)
-            slip = _quantise(slip + self._slip_bias, cfg.slip_resolution)
+                error = error + rng.normal(0.0, cfg.slip_noise, slip.shape)
+            normal = window["taxel_normal"]  # [W, F, 3], unit
+            error = error - np.add.reduce(error * normal, axis=-1)[..., None] * normal
+            slip = _quantise(slip + error, cfg.slip_resolution)
         return np.where(contact[..., None], slip, 0.0)
 
     def read_slip(

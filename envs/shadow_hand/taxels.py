@@ -11,7 +11,10 @@ between the fingertip and the object:
   the pad as the pressure of a compliant skin: a Hertzian patch of radius
   ``a = (3 F_n R / 4 E*)^(1/3)`` around the contact point (R the pad's radius, E* the skin's
   modulus, a at least half a pitch: the cover layer spreads any load over at least that),
-  integrated over each taxel's area (3 x 3 points per taxel), times ``gain``;
+  integrated over each taxel's area (3 x 3 points per taxel) and normalised by the same patch
+  integrated on the same point lattice continued beyond the grid's edges, so that a contact's
+  loads sum to its force wherever it falls on the lattice (a load that spills over the grid's
+  edge is lost, as on a real array), times ``gain``;
 * **pressure** per taxel [N] (Pa): the normal part of its force over its area;
 * **sliding velocity** per taxel [N, 3] (m/s, fingertip frame): the velocity of the object's
   surface relative to the pad at the taxel, tangential to the pad (rigid-body velocities of the
@@ -19,7 +22,9 @@ between the fingertip and the object:
 
 A fingertip's reading is then what the existing keys mean: the total force (sum over taxels),
 the contact location (the taxels' normal-force-weighted centroid), contact (any taxel loaded),
-and the slip velocity: the normal-force-weighted mean of the taxels' sliding velocities.
+and the slip velocity: the normal-force-weighted mean of the taxels' sliding velocities. The
+pad's outward normal at the load centroid comes with them (the sensor model keeps its slip
+noise in the plane tangent to it, ``envs.shadow_hand.sensors``).
 
 Why not MuJoCo's built-in ``tactile`` sensor (``mjSENS_TACTILE``, measured with MuJoCo 4.1 on
 this scene; ``benchmarks/slip_signal.py`` repeats the measurements, its ``builtin`` entry):
@@ -48,6 +53,8 @@ contact sensor, so an env with taxels runs the very same physics as one without.
 from __future__ import annotations
 
 import dataclasses
+import numbers
+import warnings
 
 import mujoco
 import numpy as np
@@ -64,6 +71,9 @@ PAD_CENTRE_S = {"th": 0.0175, "ff": 0.023, "mf": 0.023, "rf": 0.023}
 _SUB = 3  # integration points per taxel and direction
 _MAX_CONTACTS = 24  # per sample, all contacts of the scene (a capsule-box pair makes at most 2)
 _ROWS = np.arange(3)
+# lattice points beyond a patch's radius that its normalising integral spans (the chord between
+# two lattice points is shorter than their arc on the curved pad)
+_MARGIN = 2
 
 
 @dataclasses.dataclass(frozen=True)
@@ -80,8 +90,10 @@ class TaxelConfig:
         gain: taxel force per N of load, calibrated against MuJoCo's contact sensor: the
             least-squares ratio of the contact sensor's force to the unit-gain arrays' total
             over static holds of the 0.9 kg box at F* = 4, 8 and 14 N (every fingertip and
-            sample of the last half second; ``benchmarks/slip_signal.py --calibrate``). What it
-            corrects is the integration of the pressure over the curved, discrete pad.
+            sample of the last half second; ``benchmarks/slip_signal.py --calibrate``). Each
+            contact's patch is normalised on its own lattice, so the arrays' total is the
+            contact force wherever a patch lies wholly on the grid, as in those holds: the
+            calibration gives 1.0. Another gain scales every taxel (a sensor's sensitivity).
         threshold: a taxel counts as loaded above this normal force, N (0: any load).
     """
 
@@ -90,30 +102,35 @@ class TaxelConfig:
     pitch: float = 0.003
     thumb_pitch: float = 0.0036
     skin_modulus: float = 1.0e6
-    gain: float = 0.9945
+    gain: float = 1.0
     threshold: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("rows", "cols"):
             v = getattr(self, name)
-            if not (isinstance(v, int) and not isinstance(v, bool) and 1 <= v <= 32):
+            if not (isinstance(v, numbers.Integral) and not isinstance(v, bool) and 1 <= v <= 32):
                 raise ValueError(f"taxels.{name} must be an integer in [1, 32], got {v!r}")
         checks = {
             "pitch": (0.0005, 0.01, "m"),
             "thumb_pitch": (0.0005, 0.01, "m"),
             "skin_modulus": (1e4, 1e9, "Pa"),
             "gain": (0.1, 10.0, ""),
+            "threshold": (0.0, np.inf, "N"),
         }
         for name, (lo, hi, unit) in checks.items():
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and np.isfinite(v) and lo <= v <= hi):
+            if not _is_number(v):
+                raise ValueError(f"taxels.{name} must be a number ({unit or 'no unit'}), got {v!r}")
+            if not (np.isfinite(v) and lo <= v <= hi):
                 raise ValueError(f"taxels.{name} must be in [{lo:g}, {hi:g}] {unit}, got {v!r}")
-        if not (np.isfinite(self.threshold) and self.threshold >= 0):
-            raise ValueError(f"taxels.threshold must be >= 0 N, got {self.threshold!r}")
 
     @property
     def count(self) -> int:
         return self.rows * self.cols
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, bool | np.bool_)
 
 
 def _capsule_point(s, phi, radius, length):
@@ -130,6 +147,22 @@ def _capsule_point(s, phi, radius, length):
     point = normal * radius
     point[..., 2] += z_axis
     return point, normal, c
+
+
+def _capsule_coords(q, radius, length):
+    """The inverse of :func:`_capsule_point` for a point ``q`` [..., 3] (capsule frame) near
+    the surface: arc length ``s`` and angle ``phi`` of the nearest surface point, and the
+    outward normal there [..., 3]. ``radius`` and ``length`` broadcast against ``q[..., 0]``."""
+    z = q[..., 2]
+    half = 0.5 * np.asarray(length, float)
+    axis_z = np.clip(z, -half, half)  # the nearest point of the capsule's axis segment
+    d = q.copy()
+    d[..., 2] = z - axis_z
+    dist = np.sqrt((d * d).sum(-1))
+    normal = d / np.where(dist > 0, dist, 1.0)[..., None]
+    theta = np.arctan2(z - axis_z, np.hypot(q[..., 0], q[..., 1]))  # latitude on a cap, else 0
+    s = axis_z + half + radius * theta
+    return s, np.arctan2(q[..., 1], q[..., 0]), normal
 
 
 class TaxelGrid:
@@ -154,14 +187,25 @@ class TaxelGrid:
         self._sub_areas = np.zeros((f, n * sub * sub))
         self.radius = np.zeros(f)
         self.pitch = np.zeros(f)
+        # the capsules (body <- geom rotation and offset, cylinder length) and each grid's
+        # integration lattice: arc length and angle of its first point, its spacing
+        self._geom_rot = np.zeros((f, 3, 3))
+        self._geom_pos = np.zeros((f, 3))
+        self._length = np.zeros(f)
+        self._lattice = np.zeros((f, 3))  # (s of the first point, phi of the first, spacing)
         for i, fi in enumerate(fingers):
+            field = "taxels.thumb_pitch" if fi.name == "th" else "taxels.pitch"
             pitch = cfg.thumb_pitch if fi.name == "th" else cfg.pitch
             rows = (np.arange(cfg.rows) - (cfg.rows - 1) / 2) * pitch
             cols = (np.arange(cfg.cols) - (cfg.cols - 1) / 2) * pitch
             offsets = (np.arange(sub) - (sub - 1) / 2) * pitch / sub
             g = fi.geom
             if model.geom_type[g] != mujoco.mjtGeom.mjGEOM_CAPSULE:
-                raise ValueError(f"taxels: fingertip geom of {fi.name} is not a capsule")
+                raise ValueError(
+                    f"env.kwargs.taxels: the {fi.name} fingertip's collision geom is not a "
+                    "capsule, and the arrays are laid on capsules: use this package's Shadow "
+                    "Hand scene, or taxels=false"
+                )
             r, half = float(model.geom_size[g][0]), float(model.geom_size[g][1])
             rot = np.zeros(9)
             mujoco.mju_quat2Mat(rot, model.geom_quat[g])
@@ -174,7 +218,18 @@ class TaxelGrid:
             s = s0 + rows
             if s.min() - pitch / 2 < -r * np.pi / 2 or s.max() + pitch / 2 > limit:
                 raise ValueError(
-                    f"taxels: {cfg.rows} rows at {pitch:g} m run off the {fi.name} fingertip"
+                    f"taxels.rows x {field}: {cfg.rows} rows at {pitch:g} m "
+                    f"({cfg.rows * pitch * 1000:.1f} mm, centred {s0 * 1000:.1f} mm along the "
+                    f"pad) run off the {fi.name} fingertip, whose surface runs from "
+                    f"{-r * np.pi / 2 * 1000:.1f} to {limit * 1000:.1f} mm: fewer taxels.rows or "
+                    f"a smaller {field}"
+                )
+            if cfg.cols * pitch > 2 * np.pi * r:
+                raise ValueError(
+                    f"taxels.cols x {field}: {cfg.cols} columns at {pitch:g} m "
+                    f"({cfg.cols * pitch * 1000:.1f} mm) wrap past the {fi.name} fingertip's "
+                    f"circumference ({2 * np.pi * r * 1000:.1f} mm): fewer taxels.cols or a "
+                    f"smaller {field}"
                 )
             phi = phi0 + cols / r
             ss, pp = np.meshgrid(s, phi, indexing="ij")  # [rows, cols]
@@ -190,7 +245,15 @@ class TaxelGrid:
             self._sub_areas[i] = (sc * (pitch / sub) ** 2).reshape(-1)
             self.radius[i] = r
             self.pitch[i] = pitch
+            self._geom_rot[i], self._geom_pos[i], self._length[i] = rot, pos, 2 * half
+            h = pitch / sub
+            self._lattice[i] = (
+                s0 - (cfg.rows * sub - 1) / 2 * h,
+                phi0 - (cfg.cols * sub - 1) / 2 * h / r,
+                h,
+            )
         self.centre = self.positions.mean(1)  # reported location when nothing touches
+        self._centre_normal = self._normal_at(self.centre[None])[0]  # [F, 3]
         # [F, N * 3, 6]: the tangential sliding velocity at each taxel T from the fingertip-frame
         # [b, Omega] of a rigid relative motion (v = b + Omega x T): [P, -P [T]x], P = I - n n^T
         t, nrm = self.positions, self.normals
@@ -225,6 +288,44 @@ class TaxelGrid:
         self._com = np.zeros((w, len(self._bodies), 3))
         self.truncated = 0  # samples with more contacts than the buffer holds (the rest dropped)
 
+    def _normal_at(self, x: np.ndarray) -> np.ndarray:
+        """The pads' outward normal [..., F, 3] at the surface points nearest ``x`` [..., F, 3]
+        (fingertip frame)."""
+        q = np.einsum("...fj,fji->...fi", x - self._geom_pos, self._geom_rot)  # capsule frame
+        _, _, normal = _capsule_coords(q, self.radius, self._length)
+        return np.einsum("fij,...fj->...fi", self._geom_rot, normal)
+
+    def _lattice_integral(self, j: int, p: np.ndarray, a: np.ndarray) -> np.ndarray:
+        """Each contact's Hertzian profile sqrt(1 - d^2 / a^2) integrated on fingertip ``j``'s
+        integration lattice continued beyond the grid without bound (the pad's surface only)
+        [C], around the contact points ``p`` [C, 3] (fingertip frame) with radii ``a`` [C]: what
+        the grid's integral of the same contact sums to where the whole patch is on the grid."""
+        r, length = self.radius[j], self._length[j]
+        s_first, phi_first, h = self._lattice[j]
+        q = (p - self._geom_pos[j]) @ self._geom_rot[j]  # capsule frame
+        s, phi, _ = _capsule_coords(q, r, length)
+        # the nearest lattice point (around the pad: within half a turn of the grid's first)
+        i0 = np.round((s - s_first) / h)
+        j0 = np.round((np.remainder(phi - phi_first + np.pi, 2 * np.pi) - np.pi) * r / h)
+        reach = float(a.max())
+        k_s = int(np.ceil(reach / h)) + _MARGIN
+        # around the pad the lattice is denser towards the tip (spacing h cos(latitude)): span
+        # the patch where it is densest, and never more than once around
+        top = (s.max() + reach - length) / r
+        bottom = -(s.min() - reach) / r
+        c_min = np.cos(np.clip(max(top, bottom, 0.0), 0.0, np.pi / 2))
+        k_p = int(np.ceil(reach / (h * max(c_min, 1e-6)))) + _MARGIN
+        k_p = max(0, min(k_p, int(np.floor(np.pi * r / h - 1e-9))))
+        di = np.arange(-k_s, k_s + 1, dtype=float)
+        dj = np.arange(-k_p, k_p + 1, dtype=float)
+        ss = s_first + (i0[:, None, None] + di[None, :, None]) * h  # [C, I, 1]
+        pp = phi_first + (j0[:, None, None] + dj[None, None, :]) * h / r  # [C, 1, J]
+        point, _, c = _capsule_point(ss, pp, r, length)  # [C, I, J, 3]
+        on_pad = (ss >= -r * np.pi / 2) & (ss <= length + r * np.pi / 2)  # the surface only
+        d2 = ((point - q[:, None, None, :]) ** 2).sum(-1)
+        prof = np.sqrt(np.clip(1.0 - d2 / (a * a)[:, None, None], 0.0, None)) * c
+        return np.where(on_pad, prof, 0.0).sum((-1, -2)) * h * h
+
     # --- per sample ---
     def record(self, data: mujoco.MjData, k: int) -> None:
         """Copy sample ``k``'s contacts and body velocities (the forward pass of the last
@@ -234,6 +335,14 @@ class TaxelGrid:
         data.subtree_com.take(self._roots, axis=0, out=self._com[k])
         n = data.ncon
         if n > _MAX_CONTACTS:
+            if not self.truncated:
+                warnings.warn(
+                    f"taxels: a sample has {n} contacts, more than the arrays' buffer holds "
+                    f"(envs.shadow_hand.taxels._MAX_CONTACTS = {_MAX_CONTACTS}): the rest are "
+                    "dropped from the taxel readings (TaxelGrid.truncated counts such samples)",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
             self.truncated += 1
             n = _MAX_CONTACTS
         self._ncon[k] = n
@@ -259,8 +368,9 @@ class TaxelGrid:
         ``taxel_force`` [W, F, N, 3] N (on the object), ``taxel_pressure`` [W, F, N] Pa,
         ``taxel_slip`` [W, F, N, 3] m/s, and per fingertip ``taxel_total`` [W, F, 3] (force on
         the object), ``taxel_location`` [W, F, 3] (normal-force-weighted centroid; the grid's
-        centre when nothing touches), ``taxel_contact`` [W, F] and ``tactile_slip`` [W, F, 3]
-        (the normal-force-weighted mean sliding velocity; 0 without contact)."""
+        centre when nothing touches), ``taxel_normal`` [W, F, 3] (the pad's outward normal at
+        that location), ``taxel_contact`` [W, F] and ``tactile_slip`` [W, F, 3] (the
+        normal-force-weighted mean sliding velocity; 0 without contact)."""
         cfg = self.cfg
         w, f, n = self.window, self.n_fingers, cfg.count
         ws, ks = np.nonzero(np.arange(_MAX_CONTACTS) < self._ncon[:, None])
@@ -292,12 +402,16 @@ class TaxelGrid:
                 p = p_loc[on]
                 d2 = self._sub_sq[j] - 2.0 * (p @ self._sub_points[j].T)
                 d2 += (p * p).sum(-1)[:, None]
-                # Hertzian pressure per N of load: 3 / (2 pi a^2) sqrt(1 - r^2 / a^2)
+                # Hertzian pressure 3 / (2 pi a^2) sqrt(1 - r^2 / a^2) per N of load, its
+                # integral over the pad the lattice's sum: the same sum over the lattice without
+                # the grid's bounds normalises it (the constant cancels)
                 aa = a[on] * a[on]
                 prof = np.sqrt(np.clip(1.0 - d2 / aa[:, None], 0.0, None))
                 prof *= self._sub_areas[j]
-                share[on] = prof.reshape(on.size, n, -1).sum(-1) / aa[:, None]
-            share *= cfg.gain * 3.0 / (2 * np.pi)  # [C, N]
+                whole = self._lattice_integral(j, p, a[on])
+                whole = np.where(whole > 0, whole, 1.0)  # no lattice point within the patch
+                share[on] = prof.reshape(on.size, n, -1).sum(-1) / whole[:, None]
+            share *= cfg.gain  # [C, N]
             # sum over each (sample, fingertip)'s contacts: one product with a 0/1 matrix
             owner = np.zeros((w * f, ws.size))
             owner[ws * f + tip, np.arange(ws.size)] = 1.0
@@ -311,6 +425,7 @@ class TaxelGrid:
         safe = np.where(contact, total_w, 1.0)[..., None]
         location = np.einsum("wfn,fni->wfi", weight, self.positions) / safe
         location = np.where(contact[..., None], location, self.centre)
+        normal_at = np.where(contact[..., None], self._normal_at(location), self._centre_normal)
         slip = self._sliding(pad_x, pad_r)  # [W, F, N, 3]
         mean_slip = np.einsum("wfn,wfni->wfi", weight, slip) / safe
         return {
@@ -319,6 +434,7 @@ class TaxelGrid:
             "taxel_slip": slip,
             "taxel_total": np.einsum("wfn,wfni->wfi", loaded.astype(float), force),
             "taxel_location": location,
+            "taxel_normal": normal_at,
             "taxel_contact": contact,
             "tactile_slip": np.where(contact[..., None], mean_slip, 0.0),
         }
