@@ -147,16 +147,35 @@ def test_the_reset_observation_has_no_previous_window_and_dissipates_nothing():
     torch.testing.assert_close(root[1:], out["next", "energy", "dissipated_power"][:-1, 0])
 
 
-def test_sign_conventions_do_not_matter_and_fingertips_never_cancel():
+def test_the_power_is_signed_friction_work_and_only_the_step_is_clamped():
     normal, mu, v = (4.0, 6.0, 2.0), 0.6, 0.015
     want = dissipated(drag_trajectory(normal, mu, constant(v)))
-    # a slip velocity of the opposite sign (the pad relative to the object): the same P^D
+    assert (want > 0).all()  # friction on the object opposes its slip: -F . v_slip > 0
+    # a slip velocity of the other convention (the pad relative to the object) is friction
+    # doing positive work on the object: no dissipation, clamped at 0 (not a negative P^D)
     flipped = dissipated(drag_trajectory(normal, mu, constant(v), slip_sign=(-1, -1, -1)))
-    assert torch.equal(flipped, want)
-    # opposite signs on different fingertips: each fingertip's share counts, none cancels
-    mixed = dissipated(drag_trajectory(normal, mu, constant(v), slip_sign=(1, -1, 1)))
-    assert torch.equal(mixed, want)
-    assert (want > 0).all()
+    assert torch.equal(flipped, torch.zeros_like(flipped))
+    # signed per fingertip: the third one's share (2 N of its 12) counts against the others
+    mixed = dissipated(drag_trajectory(normal, mu, constant(v), slip_sign=(1, 1, -1)))
+    torch.testing.assert_close(mixed, want * (4.0 + 6.0 - 2.0) / 12.0, rtol=1e-13, atol=0)
+
+
+def test_zero_mean_slip_noise_averages_out_over_the_step():
+    # the slip speed alternates v0 +- A sample by sample (A > v0: the sign flips): the trapezoid
+    # on the signed power gives the mean speed's friction work exactly, where rectifying each
+    # sample would give mu F_n A
+    normal, mu, v0, amp = (4.0, 6.0, 2.0), 0.5, 0.002, 0.02
+
+    def alternating(t):
+        k = torch.round(t * 100.0)
+        return v0 + amp * (1.0 - 2.0 * torch.remainder(k, 2.0))
+
+    pd = dissipated(drag_trajectory(normal, mu, alternating)).squeeze(-1)
+    exact = sum(mu * fn * v0 for fn in normal) * PERIOD
+    torch.testing.assert_close(pd, torch.full_like(pd, exact), rtol=1e-9, atol=1e-15)
+    # a mean slip the other way: no negative dissipation, 0
+    neg = dissipated(drag_trajectory(normal, mu, lambda t: alternating(t) - 2 * v0))
+    assert torch.equal(neg, torch.zeros_like(neg))
 
 
 def test_only_the_tangential_force_does_work_on_the_slip():
@@ -413,6 +432,25 @@ def test_a_sliding_grasp_dissipates_its_friction_times_the_slip_distance(force):
     ).rollout(30, policy(6.0))
     held = firm["next", "energy", "dissipated_power"].squeeze(-1)
     assert len(held) == 30 and pd / len(r) > 10 * held.mean().item()  # per step
+
+
+def test_a_realistic_sensor_static_hold_dissipates_what_the_ideal_one_does():
+    """The 0.9 kg box held still at F* = 8 N: the realistic sensor's slip noise (2 mm/s, in the
+    pad's tangent plane) against the 6 N of normal force on each pad would be a friction work
+    of ~4 mJ per step if it were rectified or had a normal component; it averages out."""
+
+    def hold(sensor):
+        env = TransformedEnv(
+            make_env(mass=0.9, seed=0, taxels=True, sensor=sensor, duration=2.0),
+            EnergyAbstraction(dissipation=True),
+        )
+        r = env.rollout(12, lambda td: td.set("action", torch.tensor([0.0] * 6 + [8.0])))
+        return r["next", "energy", "dissipated_power"].squeeze(-1)[2:].double() * 1000  # mJ
+
+    ideal, real = hold("ideal"), hold("realistic")
+    assert ideal.max() < 0.3  # a static hold: (almost) nothing slides
+    assert (real - ideal).mean().abs() < 0.1, (real, ideal)  # mJ per step
+    assert (real - ideal).abs().max() < 0.5 and real.max() < 0.6, (real, ideal)
 
 
 # --- the cost with a dissipation weight ---

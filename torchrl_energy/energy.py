@@ -23,10 +23,20 @@ The object is a virtual energy container. Per control step (one window of ``W`` 
 * optionally, dissipated work P^D in R^1: the energy friction dissipated at the contacts during
   the step, measured from the fingertips' slip velocity (a taxel sensor's
   ``("tactile", "slip_velocity")``), integrated at the sensor rate like P^A: the trapezoid rule
-  over sample pairs of the dissipated power sum_i |F_i . v_slip,i| (fingertips in contact; v_slip
-  is tangential, so F . v_slip = F_t . v_slip), the first pair again joining the previous
-  window's last sample. It extends the energy state to x = [P^A, P~^R, Theta, P^D] in R^11
-  (:data:`STATE_SIZE_DISSIPATION`; :func:`state_size`).
+  over sample pairs of the dissipated power -sum_i F_i . v_slip,i (fingertips in contact; F_i
+  the force on the object, v_slip,i the velocity of the object's surface relative to pad i:
+  friction on the object opposes its sliding, so each fingertip's share is >= 0), the first
+  pair again joining the previous window's last sample, and the step's sum clamped at 0 (once
+  per step, so that zero-mean sensor noise averages out over the step instead of piling up).
+  Where the slip velocity is exactly tangential to the pad, F . v_slip = F_t . v_slip: only
+  friction does work on it. It extends the energy state to x = [P^A, P~^R, Theta, P^D] in
+  R^11 (:data:`STATE_SIZE_DISSIPATION`; :func:`state_size`). From a pad's force-weighted mean
+  slip velocity P^D is exact for a pad that translates against the object: a spin about the
+  contact normal (pivoting) gives a mean slip of about 0, and its dissipation is missed. The
+  slip velocity comes from taxel arrays, and those change the force and position inputs of the
+  other terms too (``env=sim_taxels``: the arrays' totals and load centroids rather than
+  MuJoCo's contact sensor), so a comparison with and without P^D runs both on the same taxel
+  env.
 
 Non-finite samples (a sensor fault) are replaced by zero and counted as no contact; the step is
 flagged (``fault``) and invalid, and nothing downstream sees a NaN. The same holds for a window the
@@ -497,18 +507,25 @@ def energy_state(
 def dissipation_rate(
     force: torch.Tensor, slip_velocity: torch.Tensor, contact: torch.Tensor
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Power dissipated by friction at each sample, sum_i |F_i . v_slip,i| over the fingertips in
+    """Power dissipated by friction at each sample, -sum_i F_i . v_slip,i over the fingertips in
     contact: ``([*B, W], fault [*B])``, W (watts).
 
-    ``force`` (N, on the object) and ``slip_velocity`` (m/s, the object surface relative to the
-    pad) ``[*B, W, F, 3]``, ``contact`` ``[*B, W, F]``. Since the slip velocity is tangential,
-    F . v_slip = F_t . v_slip; the absolute value makes each fingertip's share >= 0 whatever the
-    sign convention of the velocity. A fingertip sample with a non-finite force or slip velocity
-    counts as no contact (0 W) and sets ``fault``.
+    ``force`` (N, the force ON the object) and ``slip_velocity`` (m/s, the velocity of the
+    object's surface relative to the pad) ``[*B, W, F, 3]``, ``contact`` ``[*B, W, F]``.
+    Friction on the object opposes its sliding, so with these conventions each fingertip's
+    share -F_i . v_slip,i is >= 0; where the slip velocity is exactly tangential to the pad
+    (an ideal sensor's), F . v_slip = F_t . v_slip. The rate is signed, not clamped: a noisy
+    sensor's samples scatter around the true power (a slip velocity with a component along the
+    pad normal multiplies the large normal force), and :func:`combine_dissipation` clamps the
+    step's integral, so that zero-mean noise averages out over the step rather than being
+    rectified sample by sample. It is exact for a pad translating against the object; a spin
+    about the contact normal gives a force-weighted mean slip of about 0 (pivoting dissipation
+    is not seen). A fingertip sample with a non-finite force or slip velocity counts as no
+    contact (0 W) and sets ``fault``.
     """
     finite = torch.isfinite(force).all(-1) & torch.isfinite(slip_velocity).all(-1)  # [*B, W, F]
     use = contact.bool() & finite
-    per_finger = (force * slip_velocity).sum(-1).abs()
+    per_finger = -(force * slip_velocity).sum(-1)
     rate = torch.where(use, per_finger, torch.zeros_like(per_finger)).sum(-1)
     return rate, ~finite.flatten(-2).all(-1)
 
@@ -576,11 +593,13 @@ def combine_dissipation(
     has_prev: torch.Tensor,
 ) -> torch.Tensor:
     """P^D of a step, J: the window's own pairs plus the pair (previous window's last sample,
-    this one's first), as :func:`combine` does for P^A: ``[*B, 1]``, 0 where ``has_prev``
-    (``[*B]``) is False. ``prev_rate``, ``prev_time``, ``prev_timed``: ``[*B, 1]``.
+    this one's first), as :func:`combine` does for P^A, clamped at 0 (friction takes energy out;
+    a negative sum is sensor noise): ``[*B, 1]``, 0 where ``has_prev`` (``[*B]``) is False.
+    ``prev_rate``, ``prev_time``, ``prev_timed``: ``[*B, 1]``.
     """
     both = prev_timed & cur.first_timed
     dt = torch.where(both, cur.first_time - prev_time, torch.zeros_like(prev_time))
     boundary = 0.5 * (prev_rate + cur.first_rate) * dt
     hp = has_prev.unsqueeze(-1)
-    return torch.where(hp, cur.inner + boundary, torch.zeros_like(boundary))
+    work = cur.inner + boundary
+    return torch.where(hp & (work > 0), work, torch.zeros_like(work))

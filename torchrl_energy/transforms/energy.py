@@ -85,7 +85,7 @@ DISSIPATION_KEYS = {
     "dissipated_power": (1,),  # P^D, J per step: friction work at the contacts
 }
 DISSIPATION_CARRY_KEYS = {
-    "dissipation": (1,),  # W, the last sample's dissipated power
+    "dissipation": (1,),  # W, the last sample's dissipated power (signed, as sampled)
     "dissipation_time": (1,),  # s, the last sample's time (0 where not finite)
     "dissipation_timed": (1,),  # bool, that time is finite
 }
@@ -113,13 +113,15 @@ class EnergyAbstraction(Transform):
         done_key: the done flag used offline to find episode starts.
         dissipation: also write ``dissipated_power`` [1] (P^D, J: the energy friction dissipated
             at the contacts during the step, integrated at the sensor rate like P^A: the
-            trapezoid rule on sum_i |F_i . v_slip,i| over the fingertips in contact, the first
-            sample pair joining the previous window's last sample) and append it to the state,
+            trapezoid rule on -sum_i F_i . v_slip,i over the fingertips in contact, the first
+            sample pair joining the previous window's last sample, the step's sum clamped at
+            0; :func:`~torchrl_energy.energy.dissipation_rate`) and append it to the state,
             ``state`` [11] (x = [P^A, P~^R, Theta, P^D]). Needs ``slip_key``. Off (the default),
             nothing differs from a transform without the option.
-        slip_key: the fingertips' slip velocity, ``[*B, W, F, 3]`` m/s, world frame (the object
-            surface relative to each pad, force-weighted over the pad; a taxel sensor's), read
-            only with ``dissipation=True``.
+        slip_key: the fingertips' slip velocity, ``[*B, W, F, 3]`` m/s, world frame: the
+            velocity of the object's surface relative to each pad (force-weighted over the pad;
+            a taxel sensor's), with ``force_key`` the force on the object, so that friction
+            makes -F . v_slip >= 0. Read only with ``dissipation=True``.
 
     Writes ``applied_power`` [3] (P^A, J), ``retained_power`` [4] (P~^R, J/kg), ``orientation``
     [3] (Theta, rad), ``mass`` [1] (m~, kg, 0 where invalid), ``valid`` [1], ``fault`` [1] (the
