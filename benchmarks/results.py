@@ -741,7 +741,8 @@ def render_learning(data: Path) -> str:
 
 # --- the dynamic tier's fixed-force analysis (benchmarks/fixed_force.py --tier dynamic/creep) ---
 DYNAMIC_FILES = {"fixed_force_dynamic": "python benchmarks/fixed_force.py --tier dynamic",
-                 "fixed_force_creep": "python benchmarks/fixed_force.py --tier creep"}  # fmt: skip
+                 "fixed_force_creep": "python benchmarks/fixed_force.py --tier creep",
+                 "fixed_force_slip": "python benchmarks/fixed_force.py --tier slip"}  # fmt: skip
 
 
 def collect_dynamic(out: Path, data: Path) -> dict:
@@ -809,6 +810,40 @@ def render_fixed_force_dynamic(data: Path, docs: Path) -> str:
     return "\n".join(lines)
 
 
+def render_fixed_force_slip(data: Path) -> str:
+    """Lead times of the energy residual and of the dissipated work, taxel sensing."""
+    import fixed_force
+
+    warmup = f"{fixed_force.LEAD_WARMUP_S:g} s"
+    rec = json.loads((data / "fixed_force_slip.json").read_text())
+    r = rec["result"]
+    same, n = r["same_physics"]
+
+    def share(x):
+        return "-" if x is None else f"{x:.0%}"
+
+    lines = [f"`{rec['command']}` ({rec['machine']}, {rec['date']}): {len(r['pairs'])} pairs, "
+             f"{r['lost_trials']} trials lost after >= 5 s; {same} of {n} trials lasted exactly as "
+             "long as with the contact sensor (same physics).", "",
+             "| signal | lost trials with a lead >= 0.5 s | held trials with an alarm | the same "
+             f"without the first {warmup} |", "|---|---|---|---|"]  # fmt: skip
+    for sig, label in (
+        ("energy", "energy residual (abs. e, from m~)"),
+        ("dissipation", "dissipated work P^D"),
+    ):
+        fa, fa_late = r[f"false_alarms_{sig}"], r[f"false_alarms_{sig}_after_warmup"]
+        lines.append(f"| {label} | {share(r[f'lead_share_0p5s_{sig}'])} | {fa[0]} of {fa[1]} | "
+                     f"{share(r[f'lead_share_0p5s_{sig}_after_warmup'])}, alarms on "
+                     f"{fa_late[0]} of {fa_late[1]} |")  # fmt: skip
+    lines += ["", "| pair | lead times, energy (s) | lead times, P^D (s) |", "|---|---|---|"]
+    for p in r["pairs"]:
+        e = ", ".join(f"{x:g}" for x in p["energy"]["lead_times_after_warmup"]) or "-"
+        d = ", ".join(f"{x:g}" for x in p["dissipation"]["lead_times_after_warmup"]) or "-"
+        lines.append(f"| {p['name']} | {e} | {d} |")
+    lines += ["", f"Per pair: lead times with the first {warmup} left out."]
+    return "\n".join(lines)
+
+
 def render_fixed_force_creep(data: Path) -> str:
     import fixed_force
 
@@ -848,12 +883,14 @@ def render(data: Path, results: Path) -> list[str]:
         "comparison": lambda: render_comparison(data),
         "fixed_force_dynamic": lambda: render_fixed_force_dynamic(data, results.parent),
         "fixed_force_creep": lambda: render_fixed_force_creep(data),
+        "fixed_force_slip": lambda: render_fixed_force_slip(data),
         "dynamic_comparison": lambda: render_dynamic_comparison(data, results.parent),
         "ablations": lambda: render_ablations(data),
     }
     needs = {"study": "study_runs.json", "comparison": "comparison_runs.json",
              "fixed_force_dynamic": "fixed_force_dynamic.json",
              "fixed_force_creep": "fixed_force_creep.json",
+             "fixed_force_slip": "fixed_force_slip.json",
              "dynamic_comparison": "dynamic_comparison_runs.json",
              "ablations": "ablation_runs.json"}  # fmt: skip
     bench = ("sim_speed", "mass_estimate", "model", "planner", "learning", "slip_signal")

@@ -332,6 +332,19 @@ def realtime(duration: float = 25.0, repeats: int = 3) -> dict:
     }
 
 
+def _lead_shares(out: str) -> dict:
+    """The lead-time shares of ``fixed_force.py --tier slip`` (its trials take ~5 min on 2 cores,
+    so they are run there and reported here when present)."""
+    path = os.path.join(out, "fixed_force_slip.json")
+    if not os.path.exists(path):
+        return {}
+    with open(path) as fh:
+        r = json.load(fh)
+    return {k: r[k] for k in ("lead_share_0p5s_energy", "lead_share_0p5s_dissipation",
+                              "lead_share_0p5s_energy_after_warmup",
+                              "lead_share_0p5s_dissipation_after_warmup") if k in r}  # fmt: skip
+
+
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="5 s trials, one static hold")
@@ -380,6 +393,7 @@ def main(argv: list[str] | None = None) -> dict:
         "taxel_realtime_ratio": rt["taxel_realtime_ratio"],
         "realtime_factor": rt["realtime_factor"],
         **({"gain": result["calibration"]["gain"]} if args.calibrate else {}),
+        **_lead_shares(args.out),
         "quick": args.quick,
         "wall_s": round(time.time() - start, 1),
     }
