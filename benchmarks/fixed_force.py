@@ -260,12 +260,16 @@ def _dyn_trial(args: tuple[str, float, float] | tuple[str, float, float, bool]) 
     }
 
 
-def _dyn_pair(args: tuple[str, float, tuple[float, ...] | None, str]) -> list[dict]:
+def _dyn_pair(
+    args: tuple[str, float, tuple[float, ...] | None, str]
+    | tuple[str, float, tuple[float, ...] | None, str, bool],
+) -> list[dict]:
     """The trials of one pair. ``forces`` None: the adaptive grid -- 1 N steps up from 1 N until
     two forces in a row hold with < ``BAND_SLIP_MM`` slip (the clear hold), then ``DYN_UPPER``
-    forces above it, then F_hold - 0.5 N where F_hold - 1 N failed.
+    forces above it, then F_hold - 0.5 N where F_hold - 1 N failed. A fifth element True: with
+    taxel sensing and P^D (``_dyn_trial``'s ``taxels``; the same physics).
     Trials already in ``log`` (jsonl) are reused; new ones are appended as they finish."""
-    task, duration, forces, log = args
+    task, duration, forces, log, taxels = (*args, False)[:5]
     done, condition = {}, task_condition(task)
     if os.path.exists(log):
         with open(log) as fh:
@@ -277,7 +281,7 @@ def _dyn_pair(args: tuple[str, float, tuple[float, ...] | None, str]) -> list[di
 
     def run(f: float) -> dict:
         if f not in done:
-            done[f] = _dyn_trial((task, f, duration))
+            done[f] = _dyn_trial((task, f, duration, taxels))
             with open(log, "a") as fh:
                 fh.write(json.dumps(done[f]) + "\n")
         return done[f]
@@ -636,25 +640,6 @@ def run_dynamic(args) -> dict:
 SLIP_SIGNALS = {"energy": "residual", "dissipation": "dissipation"}
 
 
-def _slip_pair(args: tuple[str, tuple[float, ...], float, str]) -> list[dict]:
-    """The fixed-force trials of one pair again with taxel sensing (same physics), reusing
-    those already in ``log``."""
-    task, forces, duration, log = args
-    done, condition = {}, task_condition(task)
-    if os.path.exists(log):
-        with open(log) as fh:
-            for line in fh:
-                t = json.loads(line)
-                if (t["task"], t["duration"], t.get("condition")) == (task, duration, condition):
-                    done[t["force"]] = t
-    for f in forces:
-        if f not in done:
-            done[f] = _dyn_trial((task, f, duration, True))
-            with open(log, "a") as fh:
-                fh.write(json.dumps(done[f]) + "\n")
-    return [done[f] for f in sorted(forces)]
-
-
 def slip_analysis(pairs: dict[str, list[dict]], contact: dict[str, list[dict]]) -> dict:
     """Per pair and signal the lead-time rule (:func:`lead_times`), and over the tier the share
     of lost trials with a lead >= 0.5 s per signal; ``same_physics``: trials whose grasp
@@ -709,10 +694,10 @@ def run_slip(args) -> dict:
     out = os.path.join(args.out, "fixed_force_slip")
     os.makedirs(out, exist_ok=True)
     log = os.path.join(out, "trials.jsonl")
-    jobs = [(t, tuple(sorted(contact[t])), duration, log) for t in tasks]
+    jobs = [(t, duration, tuple(sorted(contact[t])), log, True) for t in tasks]
     pairs = {}
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        for task, trials in zip(tasks, pool.map(_slip_pair, jobs), strict=True):
+        for task, trials in zip(tasks, pool.map(_dyn_pair, jobs), strict=True):
             pairs[task] = trials
             print(f"{task}: {len(trials)} trials with taxels", flush=True)
     result = slip_analysis(pairs, {k: list(v.values()) for k, v in contact.items()})

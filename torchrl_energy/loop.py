@@ -378,21 +378,13 @@ class LearningRun:
             "data": self.buffer[:].clone() if len(self.buffer) else None,
             "torch_rng": torch.get_rng_state(),
         }
-        tmp = self.dir / "checkpoint.pt.tmp"
-        torch.save(state, tmp)
-        os.replace(tmp, self.dir / "checkpoint.pt")  # atomic: a kill never leaves half a file
+        save_checkpoint(state, self.dir)
 
     def restore(self) -> bool:
         path = self.dir / "checkpoint.pt"
-        if not path.exists():
+        state = load_checkpoint(path)
+        if state is None:
             return False
-        try:
-            state = torch.load(path, weights_only=False)
-        except Exception as e:  # noqa: BLE001 - any unpickling failure is a corrupt file
-            raise CheckpointError(
-                f"checkpoint {path} is unreadable ({type(e).__name__}: {e}); delete it to start "
-                "the run over, or resume another run directory"
-            ) from None
         version = state.get("version") if isinstance(state, dict) else None
         if version != CHECKPOINT_VERSION:
             raise CheckpointError(
@@ -478,6 +470,27 @@ METHOD_TRUTH = {
     "object_observed": ("object_position", "object_linear_velocity"),
     "interaction_observed": ("object_position",),
 }
+
+
+def save_checkpoint(state: dict, run_dir: Path) -> None:
+    """``run_dir/checkpoint.pt``, written atomically: a kill never leaves half a file."""
+    tmp = run_dir / "checkpoint.pt.tmp"
+    torch.save(state, tmp)
+    os.replace(tmp, run_dir / "checkpoint.pt")
+
+
+def load_checkpoint(path: Path) -> dict | None:
+    """The checkpoint at ``path`` (None when there is none); an unreadable one is a
+    ``CheckpointError`` that says what to do."""
+    if not path.exists():
+        return None
+    try:
+        return torch.load(path, weights_only=False)
+    except Exception as e:  # noqa: BLE001 - any unpickling failure is a corrupt file
+        raise CheckpointError(
+            f"checkpoint {path} is unreadable ({type(e).__name__}: {e}); delete it to start "
+            "the run over, or resume another run directory"
+        ) from None
 
 
 def _check_truth_available(env: EnvBase, method: str, env_name: str) -> None:

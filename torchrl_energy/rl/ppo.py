@@ -30,7 +30,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import os
 import time
 import warnings
 from collections import defaultdict
@@ -49,6 +48,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_energy.config import TrainConfig
 from torchrl_energy.errors import CheckpointError
+from torchrl_energy.loop import load_checkpoint, save_checkpoint
 from torchrl_energy.rl.control import (
     OBSERVATION_KEY,
     GraspForceControl,
@@ -322,21 +322,13 @@ class PPORun:
             "optim": self.optim.state_dict(),
             "torch_rng": torch.get_rng_state(),
         }
-        tmp = self.dir / "checkpoint.pt.tmp"
-        torch.save(state, tmp)
-        os.replace(tmp, self.dir / "checkpoint.pt")  # atomic: a kill never leaves half a file
+        save_checkpoint(state, self.dir)
 
     def restore(self) -> bool:
         path = self.dir / "checkpoint.pt"
-        if not path.exists():
+        state = load_checkpoint(path)
+        if state is None:
             return False
-        try:
-            state = torch.load(path, weights_only=False)
-        except Exception as e:  # noqa: BLE001 - any unpickling failure is a corrupt file
-            raise CheckpointError(
-                f"checkpoint {path} is unreadable ({type(e).__name__}: {e}); delete it to start "
-                "the run over, or resume another run directory"
-            ) from None
         if not isinstance(state, dict) or state.get("algo") != "ppo":
             raise CheckpointError(f"checkpoint {path} is not a PPO run's (algo=ppo)")
         if state.get("version") != CHECKPOINT_VERSION:
