@@ -16,15 +16,17 @@ rerunning resumes. ``--quick``: one seed, 6 trials.
 
 ``--tier dynamic`` runs the same comparison on the dynamic tier (``recipes/task/dyn_*.yaml``, 17
 pairs) over 5 seeds into ``benchmarks/out/dynamic_comparison``: the four learning methods, the
-Feedback-Ctrl gain that did best on the default tier (K = 20) and the tier's best single fixed
+Feedback-Ctrl gain that did best on the default tier (K = 20), the tier's best single fixed
 force (``method=fixed_force_14n``, 14 N: the force of the 1 N grid that maximises the mean grasp
-duration over the pairs in ``benchmarks/fixed_force.py --tier dynamic``). The sweep goes seed by
-seed (every pair and method of seed 0 first), the pairs with the largest least holding force
-first, so a sweep stopped part-way leaves whole seeds. Per pair and method it reports the final
-grasp duration, the slip (privileged, evaluation only: the largest displacement of the object in
-the hand per trial), the final force over the pair's least holding force, the learned trials that
-lost the object and the interaction time to the first 25 s grasp. ``--quick``: seed 0, three
-pairs, Energy-Tactile and the fixed force, 4 trials.
+duration over the pairs in ``benchmarks/fixed_force.py --tier dynamic``) and Energy-Tactile with
+the dissipated work in its state and cost (``method=energy_tactile_slip``, which runs on the taxel
+env, ``env=sim_taxels``: the same physics, a sensor that also reports slip velocity). The
+sweep goes seed by seed (every pair and method of seed 0 first), the pairs with the largest least
+holding force first, so a sweep stopped part-way leaves whole seeds. Per pair and method it
+reports the final grasp duration, the slip (privileged, evaluation only: the largest displacement
+of the object in the hand per trial), the final force over the pair's least holding force, the
+learned trials that lost the object and the interaction time to the first 25 s grasp.
+``--quick``: seed 0, three pairs, Energy-Tactile and the fixed force, 4 trials.
 
 The last line of output is one JSON object.
 """
@@ -59,8 +61,11 @@ DYN_TASKS = (
 )  # fmt: skip
 DYN_METHODS = (
     "energy_tactile,interaction_observed,energy_observed,object_observed,feedback_ctrl_k20,"
-    "fixed_force_14n"
+    "fixed_force_14n,energy_tactile_slip"
 )
+# the learning methods of the comparison: the paper's four and Energy-Tactile with the dissipated
+# work (``method=energy_tactile_slip``, on the taxel env: the same physics, its sensor adds slip)
+DYN_LEARNING = (*LEARNING_METHODS, "energy_tactile_slip")
 DYN_SEEDS = "0,1,2,3,4"
 DYN_OUT = "benchmarks/out/dynamic_comparison"
 TARGET = 25.0
@@ -123,8 +128,9 @@ def dynamic_summary(runs: dict, least_hold: dict[str, float | None]) -> dict:
     many; ``time_to_25s``: interaction time to the first 25 s grasp (a run without one counts as
     never; null when the median never got there) and ``reached``, the runs that got there.
 
-    ``separated``: the pairs on which the learning methods do not all tie, i.e. one ends >= 1 s
-    shorter than another (one below 25 s) or one slips >= 2x another (the larger >= 1 mm).
+    ``separated``: the pairs on which the paper's four learning methods do not all tie, i.e. one
+    ends >= 1 s shorter than another (one below 25 s) or one slips >= 2x another (the larger
+    >= 1 mm). The rule was fixed before the tier ran; Energy-Tactile+Slip is reported beside it.
     """
     pairs: dict[str, dict] = {}
     for method, by_task in runs.items():
@@ -200,7 +206,7 @@ def plot_dynamic(runs: dict, least_hold: dict, path: str, tasks=DYN_TASKS) -> No
             lost = [(k + 1, r[k]["mean_force"]) for r in rs for k in range(len(r))
                     if r[k].get("policy") == "learned"
                     and r[k]["grasp_duration"] < TARGET - 1e-6]  # fmt: skip
-            if lost and method in LEARNING_METHODS:
+            if lost and method in DYN_LEARNING:
                 ax.plot(*zip(*lost, strict=True), "x", ms=5, color=colours.get(method))
         if least_hold.get(task):
             ax.axhline(least_hold[task], color="k", ls="--", lw=0.8)

@@ -316,7 +316,8 @@ def render_comparison(data: Path) -> str:
 
 DYN_LABELS = {"energy_tactile": "E-Tactile", "interaction_observed": "I-Observed",
               "energy_observed": "E-Observed", "object_observed": "O-Observed",
-              "feedback_ctrl_k20": "Feedback K20", "fixed_force_14n": "Fixed 14 N"}  # fmt: skip
+              "feedback_ctrl_k20": "Feedback K20", "fixed_force_14n": "Fixed 14 N",
+              "energy_tactile_slip": "E-T+Slip"}  # fmt: skip
 
 
 def render_dynamic_comparison(data: Path, docs: Path | None = None) -> str:
@@ -331,7 +332,7 @@ def render_dynamic_comparison(data: Path, docs: Path | None = None) -> str:
     summ = comparison.dynamic_summary(runs, least)
     pairs = summ["pairs"]
     methods = [m for m in plan["methods"] if m in runs]
-    learning = [m for m in methods if m in LEARNING_METHODS]
+    learning = [m for m in methods if m in comparison.DYN_LEARNING]
     tasks = [t for t in plan["tasks"] if t in pairs]
     n_runs = sum(len(rs) for by in runs.values() for rs in by.values())
     planned = len(plan["tasks"]) * len(plan["methods"]) * len(plan["seeds"])
@@ -391,6 +392,24 @@ def render_dynamic_comparison(data: Path, docs: Path | None = None) -> str:
         lines.append(f"- Energy-Tactile against {DYN_LABELS[other]}: longer final grasp on "
                      f"{len(longer)}, shorter on {len(shorter)}, less force on {len(less)} of "
                      f"{len(both)} pairs.")  # fmt: skip
+    slip = "energy_tactile_slip"
+    for other in (ours, upper):
+        both = [t for t in tasks if slip in pairs[t] and other in pairs[t]]
+        if not both:
+            continue
+        a = [pairs[t][slip] for t in both]
+        b = [pairs[t][other] for t in both]
+        longer = sum(x["final_grasp_duration"] > y["final_grasp_duration"] + 1e-6
+                     for x, y in zip(a, b, strict=True))  # fmt: skip
+        shorter = sum(x["final_grasp_duration"] < y["final_grasp_duration"] - 1e-6
+                      for x, y in zip(a, b, strict=True))  # fmt: skip
+        less_slip = sum(x["final_slip_mm"] is not None and y["final_slip_mm"] is not None
+                        and x["final_slip_mm"] < y["final_slip_mm"]
+                        for x, y in zip(a, b, strict=True))  # fmt: skip
+        less = sum(x["final_force"] < y["final_force"] for x, y in zip(a, b, strict=True))
+        lines.append(f"- {DYN_LABELS[slip]} against {DYN_LABELS[other]}: longer final grasp on "
+                     f"{longer}, shorter on {shorter}, less final slip on {less_slip}, less force "
+                     f"on {less} of {len(both)} pairs.")  # fmt: skip
     lost = []
     for m in learning:
         n = sum(pairs[t][m]["learned_lost"][0] for t in tasks if m in pairs[t])

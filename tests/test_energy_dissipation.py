@@ -704,6 +704,30 @@ def test_the_loop_learns_and_plans_on_the_11_entry_state(tmp_path):
     assert stored["next", "energy", "state"].shape[-1] == 11
 
 
+def test_the_energy_tactile_slip_recipe_selects_the_taxel_env_and_the_11_entry_state(tmp_path):
+    """``method=energy_tactile_slip``: Energy-Tactile with P^D in its state and cost, on the taxel
+    env unless the command line names another env (which must then send the slip velocity)."""
+    from torchrl_energy.config import ConfigError, default_run_name, load_config
+    from torchrl_energy.loop import LearningRun
+
+    base = load_config(["method=energy_tactile"])
+    cfg = load_config(["method=energy_tactile_slip"])
+    assert cfg.env.name == "sim_taxels" and cfg.env.kwargs["taxels"] is True
+    assert cfg.method.name == "energy_tactile" and cfg.method.label == "energy_tactile_slip"
+    assert cfg.method.dissipation and cfg.method.dissipation_weight == 1.0
+    for field in ("energy_scale", "effort_weight", "force_scale"):  # Energy-Tactile's, inherited
+        assert getattr(cfg.method, field) == getattr(base.method, field), field
+    assert default_run_name(cfg, []) == "zlift_900g_energy_tactile_slip_seed0"
+    run = LearningRun(load_config(TINY + [f"out_dir={tmp_path}", "method=energy_tactile_slip"]),
+                      echo=lambda *a: None)  # fmt: skip
+    assert run.model.state_dim == 11
+    plain = load_config(["method=energy_tactile_slip", "env=sim"])  # the command line wins
+    assert plain.env.name == "sim"
+    with pytest.raises(ConfigError, match=r"method\.dissipation.*taxel sensor"):
+        LearningRun(load_config(TINY + [f"out_dir={tmp_path}/b", "method=energy_tactile_slip",
+                                        "env=sim"]))  # fmt: skip
+
+
 def test_the_loop_refuses_dissipation_it_cannot_compute(tmp_path):
     from torchrl_energy.config import ConfigError, load_config
     from torchrl_energy.loop import LearningRun, _comparable, _identity

@@ -150,6 +150,10 @@ def test_dynamic_comparison_summary_and_table(tmp_path):
         for method in ("energy_tactile", "interaction_observed"):
             write_run(src, "dyn_xzcircle_900g", method, seed,
                       [slip_row(k, 25.0, 10.0, 3.0) for k in range(3)])  # fmt: skip
+        # Energy-Tactile+Slip ends 3.3 s shorter on xz-circle: reported, but the separation rule
+        # (fixed before the tier ran) is over the paper's four learning methods
+        write_run(src, "dyn_xzcircle_900g", "energy_tactile_slip", seed,
+                  [slip_row(k, d, 9.0, 2.0) for k, d in enumerate((25.0, 20.0, 20.0))])  # fmt: skip
     # an unfinished run (no "done") is left out
     write_run(src, "dyn_zlift_900g", "energy_tactile", 3, [slip_row(0, 1.0, 1.0, 1.0)])
     for d in src.iterdir():
@@ -169,16 +173,22 @@ def test_dynamic_comparison_summary_and_table(tmp_path):
     assert summ["separated"] == ["dyn_zlift_900g"]  # 4 mm >= 2 x 1 mm; xz-circle ties
     data = tmp_path / "data"
     data.mkdir()
-    assert results.collect_dynamic_comparison(out, data) == {"dynamic_comparison_runs": 12}
+    assert results.collect_dynamic_comparison(out, data) == {"dynamic_comparison_runs": 15}
     doc = tmp_path / "RESULTS.md"
     doc.write_text("<!-- BEGIN generated:dynamic_comparison -->\n"
                    "<!-- END generated:dynamic_comparison -->\n")  # fmt: skip
     text = results.render_dynamic_comparison(data)
-    assert "12 of 510 runs" in text and "(the sweep goes on where it stopped" in text
+    assert "15 of 595 runs" in text and "(the sweep goes on where it stopped" in text
     assert "2 pairs have every method" not in text and "0 pairs have every method" in text
     assert "| dyn_zlift_900g | - | 25.0 / 12.0 N | 25.0 / 9.0 N |" in text  # no least-hold file
     assert "| dyn_zlift_900g | 4.0 / 0 of 9 / 50.0 | 1.0 / 3 of 12 / 75.0 |" in text
     assert "do not all tie" in text and "1 of 2 (dyn_zlift_900g; target >= 3)" in text
+    assert ("| dyn_xzcircle_900g | 3.0 / 0 of 9 / 25.0 | 3.0 / 0 of 9 / 25.0 "
+            "| 2.0 / 6 of 9 / 25.0 |") in text  # fmt: skip
+    for other in ("E-Tactile", "I-Observed"):
+        assert (f"- E-T+Slip against {other}: longer final grasp on 0, shorter on 1, less final "
+                "slip on 1, less force on 1 of 1 pairs.") in text  # fmt: skip
+    assert "E-T+Slip 6 of 9" in text  # 2 learned trials of 3 seeds lost
 
 
 def test_ablation_runs_summary_and_table(tmp_path):

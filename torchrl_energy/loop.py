@@ -512,7 +512,8 @@ def _check_slip_available(env: EnvBase, energy: EnergyAbstraction, env_name: str
         raise ConfigError(
             f"config field 'method.dissipation': the dissipated work needs {energy.slip_key!r} "
             f"(the fingertips' slip velocity, m/s), which env {env_name!r} does not emit: use an "
-            "env with a taxel sensor, or method.dissipation=false"
+            "env with a taxel sensor (env=sim_taxels; on hardware, a hand that sends the "
+            "protocol's slip field), or method.dissipation=false"
         )
 
 
