@@ -20,7 +20,10 @@ the same force-control env (same bounds, floor and starting force), at 10 Hz and
 protocol, with 500 Hz fingertip sensors, since the energy abstraction needs >= 3 samples per
 window; rate limits kept in N per second). Both were learned at 10 Hz: the planner's model
 predicts 0.1 s steps, the distilled policy reads energy per second. Latency: a single-sample
-forward of each on one core, in one process, on the run's own states (p50, p99).
+forward of each on one core, in one process, on the run's own states (p50, p99); the distilled
+policy as deployed (``distilled.npz`` through ``DeployedPolicy``: numpy, the decision including
+the rate-limit projection) and as the ``TensorDictModule`` the env rollouts run
+(``distilled_module_*``: the same function).
 
     python benchmarks/rl.py [--quick] [--seeds 3] [--ppo-budget 5000] [--mbrl-trials 10]
                             [--dagger 3] [--eval-trials 3] [--workers 2] [--no-100hz]
@@ -308,13 +311,17 @@ def main(argv: list[str] | None = None) -> dict:
         print(json.dumps(row), flush=True)
     summary = {
         "motions": motions,
-        "distilled_p50_ms": latency["distilled"]["p50_ms"],
-        "distilled_p99_ms": latency["distilled"]["p99_ms"],
+        # the distilled policy as deployed (distilled.npz, numpy: the decision with its rate-limit
+        # projection), and as the TensorDictModule the env rollouts use (the same function)
+        "distilled_p50_ms": latency["deployed"]["p50_ms"],
+        "distilled_p99_ms": latency["deployed"]["p99_ms"],
+        "distilled_module_p50_ms": latency["distilled"]["p50_ms"],
+        "distilled_module_p99_ms": latency["distilled"]["p99_ms"],
         "planner_p50_ms": latency["planner"]["p50_ms"],
         "planner_p99_ms": latency["planner"]["p99_ms"],
         "latency_ratio_p50": latency["ratio_p50"],
         "real_time_at_100hz": {
-            "distilled": latency["distilled"]["p99_ms"] < 10.0,
+            "distilled": latency["deployed"]["p99_ms"] < 10.0,
             "planner": latency["planner"]["p99_ms"] < 10.0,
         },  # fmt: skip
         "seeds": seeds,

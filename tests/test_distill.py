@@ -114,9 +114,46 @@ def test_the_distilled_policy_is_far_faster_than_its_planner(run_dir, tmp_path):
     path, meta = distill(run_dir, out=tmp_path / "d.pt", steps=300, echo=lambda *a: None)
     lat = compare_latency(run_dir, path, calls=300, planner_calls=30)
     assert lat["distilled"]["p50_ms"] * 10 < lat["planner"]["p50_ms"], lat
+    assert lat["deployed"]["calls"] == 300 and lat["deployed"]["p50_ms"] > 0
     assert lat["ratio_p50"] >= 10
     module, loaded = load_distilled(path)
     assert loaded["force_floor"] == meta["force_floor"] and loaded["labels"] == "planner"
+
+
+def test_the_deployed_numpy_policy_makes_the_modules_decision(run_dir, tmp_path):
+    """distilled.npz through DeployedPolicy: the TensorDictModule's action and
+    GraspForceControl's projection of it (rate limits, bounds, the run's loss floor), on the
+    run's own observations; other control periods scale the rate limits in N per second."""
+    import numpy as np
+
+    from torchrl_energy.errors import CheckpointError
+    from torchrl_energy.rl.deploy import DeployedPolicy
+
+    path, meta = distill(run_dir, out=tmp_path / "d.pt", steps=300, echo=lambda *a: None)
+    assert meta["deployed"] == str(tmp_path / "d.npz")
+    policy = DeployedPolicy(tmp_path / "d.npz")
+    module, loaded = load_distilled(path)
+    run = restore_run(run_dir)
+    data = planner_data(run)
+    control = _control(run.cfg, floor=loaded["force_floor"], initial=loaded["initial_force"])
+    run.env.close()
+    obs = data.observation
+    with torch.no_grad():
+        a = module.module(obs).squeeze(-1).double()
+    applied = control.project(control.requested_force(a), obs[:, -1].double())
+    ours_a = torch.tensor([policy.action(x) for x in obs.numpy()], dtype=torch.float64)
+    ours_f = torch.tensor([policy.force(x) for x in obs.numpy()], dtype=torch.float64)
+    assert (ours_a - a).abs().max() < 1e-5
+    assert (ours_f - applied).abs().max() < 1e-4
+    assert (applied - obs[:, -1]).abs().max() > 0.1  # the decisions do change the force
+    x = obs[len(obs) // 2].numpy().astype(np.float64)
+    fast = policy.force(x, period=policy.control_period / 10)  # 100 Hz: a tenth of the change
+    assert abs(fast - x[-1]) <= policy.max_force_change / 10 + 1e-9
+    assert policy.floor == pytest.approx(loaded["force_floor"])
+    with pytest.raises(ValueError, match="observation: expected shape"):
+        policy.action(x[:-1])
+    with pytest.raises(CheckpointError, match="torchrl-energy distill"):
+        DeployedPolicy(tmp_path / "missing.npz")
 
 
 def test_distill_and_eval_commands(run_dir, capsys):
@@ -127,7 +164,7 @@ def test_distill_and_eval_commands(run_dir, capsys):
     out = json.loads(line)
     assert out["labels"] == "planner" and out["dagger"] == 1
     assert out["dagger_1"]["steps"] > out["bc"]["steps"]  # the visited states were added
-    assert (run_dir / "distilled.pt").exists()
+    assert (run_dir / "distilled.pt").exists() and (run_dir / "distilled.npz").exists()
     assert main(["eval", str(run_dir), "--policy", "distilled", "--trials", "1"]) == 0
     rows = [json.loads(x) for x in capsys.readouterr().out.splitlines() if x.startswith("{")]
     assert len(rows) == 1 and 0 < rows[0]["grasp_duration"] <= 3.0 + 1e-6

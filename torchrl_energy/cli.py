@@ -150,7 +150,8 @@ def _distill(argv: list[str]) -> int:
     p = argparse.ArgumentParser(
         prog="torchrl-energy distill",
         description="Clone a finished learning run's planner into a small MLP policy "
-        "(TensorDictModule) and measure both on one core; writes RUN_DIR/distilled.pt",
+        "(TensorDictModule) and measure both on one core; writes RUN_DIR/distilled.pt and its "
+        "numpy form RUN_DIR/distilled.npz (torchrl_energy.rl.deploy.DeployedPolicy)",
     )
     p.add_argument("run_dir")
     p.add_argument("--out", default=None, help="the policy file (default: RUN_DIR/distilled.pt)")
@@ -186,7 +187,9 @@ def _distill(argv: list[str]) -> int:
            **{k: v for k, v in meta["stats"].items()}}  # fmt: skip
     if not args.no_latency:
         lat = compare_latency(args.run_dir, path)
-        out.update(distilled_p50_ms=lat["distilled"]["p50_ms"],
+        out.update(deployed_p50_ms=lat["deployed"]["p50_ms"],
+                   deployed_p99_ms=lat["deployed"]["p99_ms"],
+                   distilled_p50_ms=lat["distilled"]["p50_ms"],
                    distilled_p99_ms=lat["distilled"]["p99_ms"],
                    planner_p50_ms=lat["planner"]["p50_ms"], planner_p99_ms=lat["planner"]["p99_ms"],
                    latency_ratio_p50=lat["ratio_p50"])  # fmt: skip

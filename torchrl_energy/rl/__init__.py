@@ -7,6 +7,8 @@
   ``Collector``, checkpoint and resume).
 * :mod:`~torchrl_energy.rl.distill`: behaviour cloning of the pMPC's decisions into a small
   ``TensorDictModule`` (``torchrl-energy distill``), with DAgger-style relabelling.
+* :mod:`~torchrl_energy.rl.deploy`: the distilled policy as plain numpy (``distilled.npz``,
+  ``DeployedPolicy``): the same decision in tens of microseconds, for a force loop at 1 kHz.
 """
 
 from __future__ import annotations

@@ -507,6 +507,10 @@ def distill(run_dir: str | Path, out: str | Path | None = None, hidden=(64, 64),
     tmp = out.with_name(out.name + ".tmp")
     torch.save({**meta, "state_dict": net.state_dict()}, tmp)
     tmp.replace(out)
+    from torchrl_energy.rl.deploy import export_policy
+
+    meta["deployed"] = str(export_policy(out, out.with_suffix(".npz")))
+    echo(f"wrote {out} and its numpy form {meta['deployed']}")
     return out, meta
 
 
@@ -547,6 +551,23 @@ def latency(fn, td: TensorDictBase, calls: int = 1000, warmup: int = 20) -> dict
             "p99_ms": round(float(times.quantile(0.99)), 4), "calls": calls}  # fmt: skip
 
 
+def latency_deployed(policy, observation, calls: int = 1000, warmup: int = 20) -> dict:
+    """p50 / p99 wall time of ``policy.force(observation)`` (a ``DeployedPolicy``: the decision
+    including the rate-limit projection), ms, over ``calls`` calls."""
+    import numpy as np
+
+    x = np.asarray(observation, dtype=np.float64)
+    times = []
+    for i in range(warmup + calls):
+        t = time.perf_counter()
+        policy.force(x)
+        if i >= warmup:
+            times.append(time.perf_counter() - t)
+    ms = np.asarray(times) * 1e3
+    return {"p50_ms": round(float(np.quantile(ms, 0.5)), 4),
+            "p99_ms": round(float(np.quantile(ms, 0.99)), 4), "calls": calls}  # fmt: skip
+
+
 def policy_inputs(data: PlannerData, i: int, horizon: int) -> tuple[TensorDict, TensorDict]:
     """One step of ``data`` as the distilled policy's input and as the planner's (batch [])."""
     obs = TensorDict({OBSERVATION_KEY: data.observation[i]}, batch_size=[])
@@ -567,15 +588,24 @@ def policy_inputs(data: PlannerData, i: int, horizon: int) -> tuple[TensorDict, 
 def compare_latency(run_dir: str | Path, path: str | Path | None = None, calls: int = 1000,
                     planner_calls: int = 100) -> dict:  # fmt: skip
     """The distilled policy's and its planner's single-sample latency on one core, on the run's
-    own states: ``{"distilled": {p50_ms, p99_ms}, "planner": {...}, "ratio_p50": ...}``."""
-    module, _ = load_distilled(path or Path(run_dir) / DISTILLED)
+    own states: ``{"deployed": {p50_ms, p99_ms}, "distilled": {...}, "planner": {...},
+    "ratio_p50": ...}``: ``deployed`` the numpy form (``distilled.npz``, the decision with its
+    rate-limit projection), ``distilled`` the ``TensorDictModule`` (the requested action only),
+    ``ratio_p50`` the planner's p50 over the deployed form's."""
+    from torchrl_energy.rl.deploy import DeployedPolicy, export_policy
+
+    path = Path(path or Path(run_dir) / DISTILLED)
+    module, _ = load_distilled(path)
+    npz = path.with_suffix(".npz")
+    deployed = DeployedPolicy(npz if npz.exists() else export_policy(path, npz))
     run = restore_run(run_dir)
     data = planner_data(run)
     obs, plan_in = policy_inputs(data, len(data) // 2, run.planner.horizon)
     out = {
+        "deployed": latency_deployed(deployed, obs[OBSERVATION_KEY].numpy(), calls=calls),
         "distilled": latency(module, obs, calls=calls),
         "planner": latency(run.planner, plan_in, calls=planner_calls, warmup=5),
     }
     run.env.close()
-    out["ratio_p50"] = round(out["planner"]["p50_ms"] / max(out["distilled"]["p50_ms"], 1e-9), 1)
+    out["ratio_p50"] = round(out["planner"]["p50_ms"] / max(out["deployed"]["p50_ms"], 1e-9), 1)
     return out
