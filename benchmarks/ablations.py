@@ -11,7 +11,11 @@ changed and its own ``method.label`` (so its runs get their own directories):
 - ``no_loss_floor``: ``loop.loss_floor=false`` (after a lost trial the planner may go on below
   the force that lost the object);
 - ``no_energy``: ``method.energy_scale=1e6`` (the energy term's weight x 1e-8, i.e. 0 in
-  floating point against the effort term: the effort term and the safeguards alone).
+  floating point against the effort term: the effort term and the safeguards alone);
+- ``taxels``: ``env=sim_taxels`` (the same method and physics, its tactile force and position
+  from the taxel arrays): the control arm of ``method=energy_tactile_slip`` in the method
+  comparison, which runs on that env and adds the dissipated work P^D; E-T+Slip against this
+  variant is what P^D itself contributes.
 
 Default tier: 0.9 kg on Z-lift, XZ-circle and Y-rotate; dynamic tier: its 17 pairs
 (``recipes/task/dyn_*.yaml``); seeds 0-2, the whole 10-trial budget (``loop.success_trials=0``),
@@ -44,6 +48,7 @@ VARIANTS = {
     "no_rate_limit": ["planner.max_force_change=15", "planner.max_force_decrease=15"],
     "no_loss_floor": ["loop.loss_floor=false"],
     "no_energy": ["method.energy_scale=1e6"],
+    "taxels": ["env=sim_taxels"],
 }
 TIERS = {
     "default": tuple(comparison.TASKS.values()),
