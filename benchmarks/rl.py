@@ -29,8 +29,8 @@ the rate-limit projection) and as the ``TensorDictModule`` the env rollouts run
                             [--dagger 3] [--eval-trials 3] [--workers 2] [--no-100hz]
 
 Resumable: a finished run (its ``done`` file) is reused, an interrupted one resumed. ``--quick``
-(one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 3 trials, PPO 15 s, one DAgger
-round, one evaluation trial, 1 s at 100 Hz for Z-lift only) runs in ``benchmarks/out/rl_quick``.
+(Z-lift only, one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 2 trials, PPO 9 s,
+one DAgger round, one evaluation trial, 1 s at 100 Hz) runs in ``benchmarks/out/rl_quick``.
 The last line of output is one JSON object.
 """
 
@@ -92,8 +92,21 @@ def _train(job: tuple) -> dict:
             "target": cfg.task.duration, "wall_s": round(time.perf_counter() - t0, 1)}  # fmt: skip
 
 
+def _distill(job: tuple) -> dict:
+    """Distill one MBRL run (reused when its policy file exists): its behaviour-cloning figures."""
+    from torchrl_energy.rl.distill import DISTILLED, distill, load_distilled
+
+    run_dir, task, seed, dagger, steps, quick = job
+    path = os.path.join(run_dir, DISTILLED)
+    if not os.path.exists(path):
+        distill(run_dir, dagger=dagger, dagger_trials=1 if quick else 2, steps=steps,
+                echo=lambda *a: None)  # fmt: skip
+    _, meta = load_distilled(path)
+    return {"task": task, "seed": seed, "distill": dict(meta["stats"]["bc"])}
+
+
 def _evaluate(job: tuple) -> dict:
-    """Distill one MBRL run, then run the distilled policy and its planner at 10 and 100 Hz."""
+    """Run a distilled policy and the planner it came from at one control rate (10 or 100 Hz)."""
     import torch
 
     from torchrl_energy.config import load_eval_config
@@ -101,51 +114,48 @@ def _evaluate(job: tuple) -> dict:
     from torchrl_energy.rl.distill import (
         DISTILLED,
         PlannerForcePolicy,
-        distill,
         load_distilled,
         make_distilled_env,
         restore_run,
     )
 
-    run_dir, task, seed, dagger, steps, trials, rates, quick = job
-    path = os.path.join(run_dir, DISTILLED)
-    if not os.path.exists(path):
-        distill(run_dir, dagger=dagger, dagger_trials=1 if quick else 2, steps=steps,
-                echo=lambda *a: None)  # fmt: skip
-    policy, meta = load_distilled(path)
+    run_dir, task, seed, trials, hz, quick = job
+    policy, meta = load_distilled(os.path.join(run_dir, DISTILLED))
     run = restore_run(run_dir)
-    out = {"task": task, "seed": seed, "distill": {k: v for k, v in meta["stats"]["bc"].items()}}
-    for hz in rates:
-        overrides = [] if hz == 10 else hz100_overrides()
-        if quick:
-            overrides.append(f"task.duration={3.0 if hz == 10 else 1.0}")
-        cfg = load_eval_config(run_dir, overrides)
-        period = cfg.task.control_period
-        scale = period / meta["control_period"]
-        env = make_distilled_env(cfg, meta)
-        control = next(t for t in env.transform if type(t).__name__ == "GraspForceControl")
-        planner = run.planner
-        planner.control_period = period  # its horizon in the control period of this env
-        planner.max_force_change = cfg.planner.max_force_change * scale
-        planner.max_force_decrease = cfg.planner.max_force_decrease * scale
-        n = int(round(cfg.task.duration / period))
-        torch.manual_seed(seed)
-        planner.generator.manual_seed(seed)
-        rows = {"distilled": evaluate(env, policy, trials, n, period, seed=20_000),
-                "planner": evaluate(env, PlannerForcePolicy(planner, control), trials, n, period,
-                                    seed=20_000)}  # fmt: skip
-        env.close()
-        out[f"{hz}hz"] = {k: [{f: r.get(f) for f in ("grasp_duration", "mean_force", "max_slip_mm")}
-                              for r in v] for k, v in rows.items()}  # fmt: skip
+    overrides = [] if hz == 10 else hz100_overrides()
+    if quick:
+        overrides.append(f"task.duration={3.0 if hz == 10 else 1.0}")
+    cfg = load_eval_config(run_dir, overrides)
+    period = cfg.task.control_period
+    scale = period / meta["control_period"]
+    env = make_distilled_env(cfg, meta)
+    control = next(t for t in env.transform if type(t).__name__ == "GraspForceControl")
+    planner = run.planner
+    planner.control_period = period  # its horizon in the control period of this env
+    planner.max_force_change = cfg.planner.max_force_change * scale
+    planner.max_force_decrease = cfg.planner.max_force_decrease * scale
+    n = int(round(cfg.task.duration / period))
+    torch.manual_seed(seed)
+    planner.generator.manual_seed(seed)
+    rows = {"distilled": evaluate(env, policy, trials, n, period, seed=20_000),
+            "planner": evaluate(env, PlannerForcePolicy(planner, control), trials, n, period,
+                                seed=20_000)}  # fmt: skip
+    env.close()
     run.env.close()
-    return out
+    return {"task": task, "seed": seed, "hz": hz,
+            "rows": {k: [{f: r.get(f) for f in ("grasp_duration", "mean_force", "max_slip_mm")}
+                         for r in v] for k, v in rows.items()}}  # fmt: skip
 
 
-def _latency(run_dir: str) -> dict:
+def _latency(run_dir: str, quick: bool = False) -> dict:
     from torchrl_energy.rl.distill import compare_latency
 
-    os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[-1]})  # one core
-    return compare_latency(run_dir, calls=2000, planner_calls=200)
+    cores = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {sorted(cores)[-1]})  # one core
+    try:
+        return compare_latency(run_dir, calls=2000, planner_calls=50 if quick else 200)
+    finally:  # the pool's worker goes on with the cores it had
+        os.sched_setaffinity(0, cores)
 
 
 def _first_full(rows: list[dict], target: float) -> float:
@@ -180,20 +190,20 @@ def _median(xs):
     return None if math.isinf(m) else round(m, 2)
 
 
-def plot_curves(runs: list[dict], path: str) -> None:
+def plot_curves(runs: list[dict], path: str, tasks: dict[str, str] = TASKS) -> None:
     """Grasp duration and mean F* vs interaction time, MBRL and PPO on the same axes per motion
     (each run faint; median and IQR over seeds on a common time grid)."""
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(4.6 * len(TASKS), 7.0))
+    fig = Figure(figsize=(4.6 * len(tasks), 7.0))
     FigureCanvasAgg(fig)
-    axes = fig.subplots(2, len(TASKS), squeeze=False)
+    axes = fig.subplots(2, len(tasks), squeeze=False)
     fig.subplots_adjust(left=0.06, right=0.98, bottom=0.08, top=0.94, wspace=0.3, hspace=0.3)
     end_all = max((r["metrics"][-1]["interaction_time"] for r in runs if r["metrics"]), default=1)
     colors = {"mbrl": "tab:blue", "ppo": "tab:orange"}
-    for col, (motion, task) in enumerate(TASKS.items()):
+    for col, (motion, task) in enumerate(tasks.items()):
         for algo in ("mbrl", "ppo"):
             rs = [r for r in runs if r["task"] == task and r["algo"] == algo and r["metrics"]]
             if not rs:
@@ -241,34 +251,38 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
     q = args.quick
     seeds = args.seeds or (1 if q else 3)
-    ppo_budget = args.ppo_budget or (15.0 if q else 5000.0)
-    mbrl_trials = args.mbrl_trials or (3 if q else 10)
+    ppo_budget = args.ppo_budget or (9.0 if q else 5000.0)
+    mbrl_trials = args.mbrl_trials or (2 if q else 10)
     dagger = args.dagger if args.dagger is not None else (1 if q else 3)
     eval_trials = args.eval_trials or (1 if q else 3)
     out = args.out or ("benchmarks/out/rl_quick" if q else "benchmarks/out/rl")
     os.makedirs(out, exist_ok=True)
     start = time.time()
     short = ["task.duration=3.0"] if q else []
+    tasks = {"z_lift": TASKS["z_lift"]} if q else TASKS  # --quick: Z-lift only
     jobs = [("mbrl", t, s, out, [*short, f"loop.trials={mbrl_trials}", "loop.success_trials=0"])
-            for t in TASKS.values() for s in range(seeds)]  # fmt: skip
+            for t in tasks.values() for s in range(seeds)]  # fmt: skip
     jobs += [("ppo", t, s, out, [*short, f"algo.budget_s={ppo_budget}"])
-             for t in TASKS.values() for s in range(seeds)]  # fmt: skip
+             for t in tasks.values() for s in range(seeds)]  # fmt: skip
+    rates = (10,) if args.no_100hz else (10, 100)
+    steps = 300 if q else 2000
+    # one pool for every stage: its workers import torch, torchrl and MuJoCo once
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         runs = list(pool.map(_train, jobs))
-    train_wall = time.time() - start
-    plot_curves(runs, os.path.join(out, "learning_curves.png"))
-    rates = (10,) if args.no_100hz else (10, 100)
-    steps = 500 if q else 2000
-    mbrl = [r for r in runs if r["algo"] == "mbrl"]
-    # --quick: 100 Hz (a sim server behind the hardware protocol) for the first motion only
-    first = next(iter(TASKS.values()))
-    ev_jobs = [(r["run_dir"], r["task"], r["seed"], dagger, steps, eval_trials,
-                rates if not q or r["task"] == first else (10,), q) for r in mbrl]  # fmt: skip
-    with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        evals = list(pool.map(_evaluate, ev_jobs))
-        latency = pool.submit(_latency, mbrl[0]["run_dir"]).result()
+        train_wall = time.time() - start
+        plot_curves(runs, os.path.join(out, "learning_curves.png"), tasks)
+        mbrl = [r for r in runs if r["algo"] == "mbrl"]
+        evals = list(pool.map(_distill, [(r["run_dir"], r["task"], r["seed"], dagger, steps, q)
+                                         for r in mbrl]))  # fmt: skip
+        at_rate = list(pool.map(_evaluate, [(r["run_dir"], r["task"], r["seed"], eval_trials, hz, q)
+                                            for r in mbrl for hz in rates]))  # fmt: skip
+        # alone on the machine: nothing of this benchmark competes for the core it is pinned to
+        latency = pool.submit(_latency, mbrl[0]["run_dir"], q).result()
+    for e in evals:
+        e.update({f"{x['hz']}hz": x["rows"] for x in at_rate
+                  if (x["task"], x["seed"]) == (e["task"], e["seed"])})  # fmt: skip
     motions = []
-    for motion, task in TASKS.items():
+    for motion, task in tasks.items():
         rs = {a: [r for r in runs if r["task"] == task and r["algo"] == a] for a in ("mbrl", "ppo")}
         target = rs["mbrl"][0]["target"]
         es = [e for e in evals if e["task"] == task]
