@@ -95,9 +95,10 @@ def landscape(run_dir: str, states: int = 24, seed: int = 0) -> dict:
         "argmin_energy": float(grid[med_e.argmin()]),
         "energy_at": {"least_hold": at(least), "chosen": at(chosen), "15N": at(15.0)},
         "curves": {
-            "energy_q": [[round(float(v), 4) for v in q]
-                         for q in energy.quantile(torch.tensor([0.25, 0.5, 0.75],
-                                                               dtype=energy.dtype), 0)],
+            "energy_q": [
+                [round(float(v), 4) for v in q]
+                for q in energy.quantile(torch.tensor([0.25, 0.5, 0.75], dtype=energy.dtype), 0)
+            ],
             "effort": [round(float(v), 4) for v in effort],
         },  # fmt: skip
     }
@@ -144,9 +145,15 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
     dirs = list(args.run_dirs)
     if args.pair:
-        dirs += [d for m in METHODS
-                 if os.path.exists(os.path.join(
-                     d := os.path.join(args.runs, f"{args.pair}_{m}_seed{args.seed}"), "done"))]
+        dirs += [
+            d
+            for m in METHODS
+            if os.path.exists(
+                os.path.join(
+                    d := os.path.join(args.runs, f"{args.pair}_{m}_seed{args.seed}"), "done"
+                )
+            )
+        ]
     if not dirs:
         p.error("no finished run: give RUN_DIRs or a --pair whose runs are finished")
     import torch
