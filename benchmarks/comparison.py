@@ -20,9 +20,11 @@ Feedback-Ctrl gain that did best on the default tier (K = 20), the tier's best s
 force (``method=fixed_force_14n``, 14 N: the force of the 1 N grid that maximises the mean grasp
 duration over the pairs in ``benchmarks/fixed_force.py --tier dynamic``) and Energy-Tactile with
 the dissipated work in its state and cost (``method=energy_tactile_slip``, which runs on the taxel
-env, ``env=sim_taxels``: the same physics, a sensor that also reports slip velocity). The
-sweep goes seed by seed (every pair and method of seed 0 first), the pairs with the largest least
-holding force first, so a sweep stopped part-way leaves whole seeds. Per pair and method it
+env, ``env=sim_taxels``: the same physics, a sensor that also reports slip velocity). It runs
+one ``torchrl-energy sweep`` per seed, in turn, over the pairs and methods that still have a run
+to do (every pair and method of seed 0 first), the pairs with the largest least holding force
+first, so a sweep stopped part-way leaves whole seeds and a rerun starts where it stopped. Per
+pair and method it
 reports the final grasp duration, the slip (privileged, evaluation only: the largest displacement
 of the object in the hand per trial), the final force over the pair's least holding force, the
 learned trials that lost the object and the interaction time to the first 25 s grasp.
@@ -105,6 +107,12 @@ def load_tier_runs(out: str, tasks, methods, seeds) -> dict[str, dict[str, list[
                 if rows:
                     runs.setdefault(method, {}).setdefault(task, []).append(rows)
     return runs
+
+
+def pending(out: str, tasks, methods, seed) -> list[tuple[str, str]]:
+    """The (task, method) runs of ``seed`` without a finished run in ``out`` (its ``done``)."""
+    return [(t, m) for t in tasks for m in methods
+            if not os.path.exists(os.path.join(out, f"{t}_{m}_seed{seed}", "done"))]  # fmt: skip
 
 
 def _first_25s(rows: list[dict]) -> float:
@@ -247,14 +255,22 @@ def _dynamic(args) -> dict:
         out += "_quick"
     start = time.time()
     if not args.summarize_only:
-        # seed first: Hydra's sweep varies the first override slowest (whole seeds in turn)
-        cmd = [sys.executable, "-m", "torchrl_energy.cli", "sweep", f"seed={seeds}",
-               f"task={','.join(tasks)}", f"method={methods}",
-               f"loop.trials={trials}", "loop.success_trials=0", f"out_dir={out}",
-               "log.rerun=false", "log.progress=false", "log.plot_every_s=1e9",
-               f"hydra.launcher.n_jobs={args.jobs}"]  # fmt: skip
-        print(" ".join(cmd[2:]), flush=True)
-        subprocess.run(cmd, check=True, env=dict(os.environ, MUJOCO_GL="disable"))
+        # one sweep per seed, in turn, over the pairs and methods with a run still to do: a
+        # resumed sweep neither composes nor skips the finished seeds' runs
+        for seed in seeds.split(","):
+            todo = pending(out, tasks, methods.split(","), seed)
+            if not todo:
+                continue
+            todo_tasks = [t for t in tasks if any(t == x for x, _ in todo)]
+            todo_methods = [m for m in methods.split(",") if any(m == y for _, y in todo)]
+            cmd = [sys.executable, "-m", "torchrl_energy.cli", "sweep", f"seed={seed}",
+                   f"task={','.join(todo_tasks)}", f"method={','.join(todo_methods)}",
+                   f"loop.trials={trials}", "loop.success_trials=0", f"out_dir={out}",
+                   "log.rerun=false", "log.progress=false", "log.plot_every_s=1e9",
+                   f"hydra.launcher.n_jobs={args.jobs}"]  # fmt: skip
+            print(f"seed {seed}: {len(todo)} runs to do", flush=True)
+            print(" ".join(cmd[2:]), flush=True)
+            subprocess.run(cmd, check=True, env=dict(os.environ, MUJOCO_GL="disable"))
     runs = load_tier_runs(out, tasks, methods.split(","), seeds.split(","))
     summary = dynamic_summary(runs, least_holding_forces())
     done = sum(len(rs) for by in runs.values() for rs in by.values())

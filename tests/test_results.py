@@ -191,6 +191,19 @@ def test_dynamic_comparison_summary_and_table(tmp_path):
     assert "E-T+Slip 6 of 9" in text  # 2 learned trials of 3 seeds lost
 
 
+def test_the_dynamic_sweep_resumes_with_only_the_runs_still_to_do(tmp_path):
+    comparison = load("comparison")
+    out = tmp_path / "dyn"
+    write_run(out, "dyn_zlift_900g", "energy_tactile", 0, [row(0, 25.0, 25.0, 5.0)])
+    (out / "dyn_zlift_900g_energy_tactile_seed0" / "done").write_text("finished\n")
+    write_run(out, "dyn_zlift_900g", "fixed_force_14n", 0, [row(0, 25.0, 25.0, 14.0)])  # no done
+    tasks, methods = ("dyn_zlift_900g", "dyn_prism_zlift"), ("energy_tactile", "fixed_force_14n")
+    assert comparison.pending(str(out), tasks, methods, 0) == [
+        ("dyn_zlift_900g", "fixed_force_14n"), ("dyn_prism_zlift", "energy_tactile"),
+        ("dyn_prism_zlift", "fixed_force_14n")]  # fmt: skip
+    assert len(comparison.pending(str(out), tasks, methods, 1)) == 4
+
+
 def test_ablation_runs_summary_and_table(tmp_path):
     """Variants' runs from their own directories (the dynamic tier's ``full`` from the method
     comparison's), totals per variant and the rendered tables."""
