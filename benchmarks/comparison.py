@@ -184,6 +184,97 @@ def dynamic_summary(runs: dict, least_hold: dict[str, float | None]) -> dict:
     return {"pairs": pairs, "separated": sorted(separated)}
 
 
+# the tactile learning methods, whose stored state is the energy state (with P^D for _slip)
+LEAD_METHODS = ("energy_tactile", "energy_tactile_slip")
+
+
+def run_signals(run_dir: str) -> list[dict] | None:
+    """Per trial of a finished run, from its checkpoint: held, grasp duration, and per step the
+    energy residual |e| (e = 1^T P^A - m_ref 1^T P~^R, m_ref the running mass reference before
+    the step, 0 while there is none) and, where the state carries it, the dissipated work P^D:
+    the trial records of ``fixed_force.lead_times``. None for a run whose state is not the
+    energy state (the observed-state methods)."""
+    from pathlib import Path
+
+    import torch
+
+    from torchrl_energy.loop import load_checkpoint
+    from torchrl_energy.rl.distill import mass_reference
+    from torchrl_energy.transforms import residual_vector
+
+    ckpt = load_checkpoint(Path(run_dir) / "checkpoint.pt")
+    data = None if ckpt is None else ckpt["data"]
+    if data is None or ("next", "energy", "state") not in data.keys(True, True):
+        return None
+    period = float(ckpt["config"]["task"]["control_period"])
+    trials, start = [], 0
+    for row in ckpt["metrics"]:
+        steps = int(round(row["duration"] / period))
+        part = data[start : start + steps]
+        start += steps
+        state = part["next", "energy", "state"].double()
+        ref = mass_reference(state, part["next", "energy", "valid"])
+        e = (residual_vector(ref, state.shape[-1]) * state).sum(-1)
+        has_ref = ref.squeeze(-1) > 0
+        e = torch.where(has_ref, e, torch.zeros_like(e)).abs()
+        trial = {"policy": row["policy"], "held": bool(row["held"]), "force": row["mean_force"],
+                 "grasp_duration": row["grasp_duration"], "control_period": period,
+                 "residual": e.tolist(), "has_reference": has_ref.long().tolist()}  # fmt: skip
+        if state.shape[-1] == 11:
+            trial["dissipation"] = state[:, 10].tolist()
+        trials.append(trial)
+    return trials
+
+
+def dynamic_leads(out: str, tasks, seeds) -> dict:
+    """Lead times before the losses of learned trials, per tactile method and signal, by the
+    rule of ``fixed_force.lead_times`` applied to each run alone: the threshold is the 99th
+    percentile of the signal over the run's held trials (what a deployed system has seen), a
+    lead is counted for each learned trial lost after >= 5 s, ``false_alarms`` are the run's
+    held trials with a step above it; ``*_after_warmup`` leaves the first 2 s of every trial
+    out. ``lead_share_0p5s``: the share of those lost trials warned >= 0.5 s ahead."""
+    import fixed_force
+
+    result: dict = {}
+    for method in LEAD_METHODS:
+        signals = ("residual", "dissipation") if method.endswith("_slip") else ("residual",)
+        acc = {sig: {"lead_times": [], "lead_times_after_warmup": [],
+                     "held_trials_with_alarm": [0, 0],
+                     "held_trials_with_alarm_after_warmup": [0, 0]}
+               for sig in signals}  # fmt: skip
+        runs = 0
+        for task in tasks:
+            for seed in seeds:
+                run_dir = os.path.join(out, f"{task}_{method}_seed{seed}")
+                trials = (run_signals(run_dir)
+                          if os.path.exists(os.path.join(run_dir, "done")) else None)  # fmt: skip
+                if not trials:
+                    continue
+                runs += 1
+                # a lost random trial is no learned decision's outcome: left out
+                trials = [t for t in trials if t["held"] or t["policy"] == "learned"]
+                for sig in signals:
+                    lead = fixed_force.lead_times(trials, sig)
+                    for key, v in acc[sig].items():
+                        if key.startswith("lead"):
+                            v += lead[key]
+                        else:
+                            v[0] += lead[key][0]
+                            v[1] += lead[key][1]
+        result[method] = {"runs": runs}
+        for sig, a in acc.items():
+            leads, late = a["lead_times"], a["lead_times_after_warmup"]
+            result[method][sig] = {
+                "lost_trials": len(leads),
+                "lead_share_0p5s": (round(sum(x >= 0.5 for x in leads) / len(leads), 3)
+                                    if leads else None),
+                "lead_share_0p5s_after_warmup": (round(sum(x >= 0.5 for x in late) / len(late), 3)
+                                                 if late else None),
+                **a,
+            }  # fmt: skip
+    return result
+
+
 def plot_dynamic(runs: dict, least_hold: dict, path: str, tasks=DYN_TASKS) -> None:
     """One panel per pair: F* of each trial (median over seeds) per method, the pair's least
     holding force (dashed), and a cross where a learned trial of some seed lost the object."""

@@ -181,11 +181,13 @@ def collect_dynamic_comparison(out: Path, data: Path) -> dict:
     trimmed = {m: {t: [_trim(r) for r in rs] for t, rs in by.items()} for m, by in runs.items()}
     plan = {"tasks": list(comparison.DYN_TASKS), "methods": methods, "seeds": seeds,
             "trials": 10, "command": "python benchmarks/comparison.py --tier dynamic"}  # fmt: skip
+    leads = comparison.dynamic_leads(str(src), comparison.DYN_TASKS, seeds)  # from checkpoints
     (data / "dynamic_comparison_runs.json").write_text(
         json.dumps(
             {
                 "runs": trimmed,
                 "plan": plan,
+                "leads": leads,
                 "date": datetime.date.today().isoformat(),
                 "machine": machine(),
             }
@@ -416,6 +418,20 @@ def render_dynamic_comparison(data: Path, docs: Path | None = None) -> str:
         d = sum(pairs[t][m]["learned_lost"][1] for t in tasks if m in pairs[t])
         lost.append(f"{DYN_LABELS[m]} {n} of {d}")
     lines.append(f"- Learned trials that lost the object, all pairs and seeds: {'; '.join(lost)}.")
+    names = {"residual": "energy residual |e|", "dissipation": "dissipated work P^D"}
+    for m, by_sig in rec.get("leads", {}).items():
+        for sig, v in by_sig.items():
+            if sig == "runs" or not by_sig["runs"]:
+                continue
+            fa, fl = v["held_trials_with_alarm"], v["held_trials_with_alarm_after_warmup"]
+            lines.append(
+                f"- Lead before a loss, {DYN_LABELS[m]}, {names[sig]} (each run's threshold: the "
+                f"99th percentile over its held trials): {v['lost_trials']} learned trials lost "
+                f"after >= 5 s in {by_sig['runs']} runs, warned >= 0.5 s ahead: "
+                f"{_pct(v['lead_share_0p5s'])} ({_pct(v['lead_share_0p5s_after_warmup'])} with "
+                f"the first 2 s left out); held trials with an alarm: {fa[0]} of {fa[1]} "
+                f"({fl[0]} of {fl[1]})."
+            )
     if docs is not None:
         lines += ["", "![dynamic tier, method comparison](dynamic_comparison.png)"]
     return "\n".join(lines)

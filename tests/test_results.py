@@ -191,6 +191,53 @@ def test_dynamic_comparison_summary_and_table(tmp_path):
     assert "E-T+Slip 6 of 9" in text  # 2 learned trials of 3 seeds lost
 
 
+def test_lead_times_of_learned_losses_from_a_runs_checkpoint(tmp_path):
+    """A run whose lost learned trial shows a residual spike 1.9 s and a P^D spike 0.9 s before
+    the loss: the per-run rule gives those leads; a lost random trial is left out."""
+    import torch
+    from tensordict import TensorDict
+
+    comparison = load("comparison")
+
+    def trial(steps, spike_e=None, spike_d=None, ripple=1.0):
+        k = torch.arange(steps, dtype=torch.float64)
+        state = torch.zeros(steps, 11, dtype=torch.float64)
+        state[:, 3] = 0.01  # P~^R, J/kg
+        state[:, 0] = 0.009 + ripple * 1e-5 * torch.sin(k)  # P^A: m = 0.9 up to a small ripple
+        state[:, 10] = ripple * 1e-5 * (1 + torch.cos(k))  # P^D of a firm grasp
+        if spike_e is not None:
+            state[spike_e:, 0] = 0.02
+        if spike_d is not None:
+            state[spike_d:, 10] = 0.05
+        return state
+
+    # the lost trial's ripple stays under the held trials' 99th percentile until its spikes
+    parts = [trial(30), trial(80), trial(80, spike_e=60, spike_d=70, ripple=0.3), trial(80)]
+    policies = ["random", "learned", "learned", "learned"]
+    rows = [{"trial": k, "policy": pol, "duration": len(p) * 0.1, "grasp_duration": len(p) * 0.1,
+             "held": k != 2 and k != 0, "mean_force": 6.0}
+            for k, (p, pol) in enumerate(zip(parts, policies, strict=True))]  # fmt: skip
+    state = torch.cat(parts)
+    data = TensorDict({"next": {"energy": {"state": state.float(),
+                                           "valid": torch.ones(len(state), 1, dtype=torch.bool)}}},
+                      batch_size=[len(state)])  # fmt: skip
+    run = tmp_path / "out" / "dyn_zlift_900g_energy_tactile_slip_seed0"
+    run.mkdir(parents=True)
+    torch.save({"config": {"task": {"control_period": 0.1}}, "metrics": rows, "data": data},
+               run / "checkpoint.pt")  # fmt: skip
+    (run / "done").write_text("finished\n")
+    signals = comparison.run_signals(str(run))
+    assert [t["held"] for t in signals] == [False, True, False, True]
+    assert signals[1]["residual"][40] == pytest.approx(0.0, abs=2e-5)  # e = 0 up to the ripple
+    leads = comparison.dynamic_leads(str(tmp_path / "out"), ["dyn_zlift_900g"], ["0"])
+    slip = leads["energy_tactile_slip"]
+    assert slip["runs"] == 1 and slip["residual"]["lost_trials"] == 1  # the random loss is out
+    assert slip["residual"]["lead_times"] == [pytest.approx(1.9)]
+    assert slip["dissipation"]["lead_times"] == [pytest.approx(0.9)]
+    assert slip["residual"]["lead_share_0p5s"] == 1.0
+    assert leads["energy_tactile"]["runs"] == 0
+
+
 def test_the_dynamic_sweep_resumes_with_only_the_runs_still_to_do(tmp_path):
     comparison = load("comparison")
     out = tmp_path / "dyn"
