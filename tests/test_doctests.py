@@ -38,6 +38,8 @@ NO_EXAMPLE = {
     "hands (seconds, both cores); tests/test_env.py and test_transforms.py run it",
     "torchrl_energy.rl.ppo.PPORun": "a whole PPO run (a simulated hand, iterations, a run "
     "directory); tests/test_rl.py runs it, examples/ppo_energy_reward.py shows the pieces",
+    "torchrl_energy.rl.sac.SACRun": "a whole SAC run (a simulated hand, iterations, a run "
+    "directory); tests/test_sac.py runs it",
 }
 # the recipe schema's dataclasses are documented field by field in recipes/ and validated by
 # config.validate(); a class of this module that is not a dataclass still needs an example

@@ -123,7 +123,7 @@ def test_ppo_recipe_fields_fail_at_start_naming_the_field():
         (["algo=ppo", "algo.budget_s=0"], "algo.budget_s"),
         (["algo=ppo", "algo.gamma=1.5"], "algo.gamma"),
         (["algo=ppo", "algo.hidden=[]"], "algo.hidden"),
-        (["algo.name=sac"], "algo.name"),
+        (["algo.name=a2c"], "algo.name"),
     ]:
         with pytest.raises(ConfigError, match=field.replace(".", r"\.")):
             load_config(override)

@@ -4,6 +4,7 @@
     torchrl-energy train resume=runs/zlift_900g_energy_tactile_seed0
     torchrl-energy sweep task=zlift_900g,yrotate_900g seed=0,1,2 [hydra/launcher=submitit_slurm]
     torchrl-energy train algo=ppo [algo.budget_s=5000 ...]       # model-free PPO, same reward
+    torchrl-energy train algo=sac [algo.budget_s=2500 ...]       # model-free SAC, same reward
     torchrl-energy eval RUN_DIR [--trials 3]                     # learned controller, no learning
     torchrl-energy distill RUN_DIR [--out PT] [--dagger N]       # the planner cloned into an MLP
     torchrl-energy eval RUN_DIR --policy distilled               # ... run it
@@ -29,11 +30,12 @@ TRAIN_HELP = """usage: torchrl-energy train [group=choice ...] [field=value ...]
        torchrl-energy train resume=RUN_DIR [loop.trials=N] [log.FIELD=VALUE ...]
 
 Learn grasp-force control from scratch (algo=mbrl, the default: random trials first, then the
-learned model and pMPC, refit after every trial; algo=ppo: torchrl's PPO on the same cost, the
-budget algo.budget_s s of interaction). Writes <out_dir>/<run_name>/: metrics.jsonl,
-learning.png, recording.rrd, config.yaml, checkpoint.pt. A resumed run keeps its saved
-configuration; a larger loop.trials (algo.budget_s) extends it. Fields: env.*, task.*, method.*,
-model.*, planner.*, algo.*, loop.*, log.*, seed, out_dir, run_name (see recipes/train.yaml).
+learned model and pMPC, refit after every trial; algo=ppo / algo=sac: torchrl's PPO / SAC on
+the same cost, the budget algo.budget_s s of interaction). Writes <out_dir>/<run_name>/:
+metrics.jsonl, learning.png, recording.rrd, config.yaml, checkpoint.pt. A resumed run keeps its
+saved configuration; a larger loop.trials (algo.budget_s) extends it. Fields: env.*, task.*,
+method.*, model.*, planner.*, algo.*, loop.*, log.*, seed, out_dir, run_name (see
+recipes/train.yaml).
 Recipe groups and their choices:"""
 
 

@@ -194,7 +194,7 @@ class LoopConfig:
     loss_floor_margin: float = 0.2
 
 
-ALGOS = ("mbrl", "ppo")
+ALGOS = ("mbrl", "ppo", "sac")
 # the methods whose cost is the energy reward (a model-free agent learns on the reward alone)
 ENERGY_METHODS = ("energy_tactile", "energy_observed")
 
@@ -203,9 +203,11 @@ ENERGY_METHODS = ("energy_tactile", "energy_observed")
 class AlgoConfig:
     """How a run learns. ``mbrl``: the learning loop (world model and pMPC, refit after every
     trial; budget ``loop.*``). ``ppo``: torchrl's ``ClipPPOLoss`` and ``GAE`` on the method's
-    cost as the reward, the policy choosing F* alone (``torchrl_energy.rl``); the fields below."""
+    cost as the reward, the policy choosing F* alone (``torchrl_energy.rl``); ``sac``: torchrl's
+    ``SACLoss`` (twin Q, learned temperature) from a replay buffer, same env and reward; the
+    fields below (those marked sac are SAC's alone; SAC ignores PPO's)."""
 
-    name: str = "mbrl"  # mbrl | ppo
+    name: str = "mbrl"  # mbrl | ppo | sac
     budget_s: float = 2500.0  # s of simulated interaction, all envs together
     budget_frames: int | None = None  # control steps instead of budget_s (wins when set)
     num_envs: int = 1  # envs stepped together (SerialEnv, or one process each with parallel)
@@ -227,6 +229,10 @@ class AlgoConfig:
     # cost per step the trial still had when the object is lost; null: the effort of
     # planner.force_max (a loss is never cheaper than squeezing hardest to the end)
     loss_penalty: float | None = None
+    tau: float = 0.005  # sac: target-network soft update per gradient step
+    updates_per_step: float = 1.0  # sac: gradient steps per collected step
+    buffer_size: int = 100_000  # sac: replay buffer capacity, steps
+    alpha_init: float = 0.1  # sac: initial entropy temperature (the scaled reward is O(0.1))
 
 
 @dataclasses.dataclass
@@ -698,6 +704,18 @@ def _validate_algo(cfg: TrainConfig) -> None:
     for name in ("entropy_coeff", "critic_coeff"):
         v = getattr(a, name)
         _check(math.isfinite(v) and v >= 0, f"algo.{name}", f"must be finite and >= 0, got {v}")
+    if a.name == "sac":
+        _check(0 < a.tau <= 1, "algo.tau", f"must be in (0, 1], got {a.tau}")
+        _check(_pos(a.updates_per_step), "algo.updates_per_step",
+               f"must be a finite number > 0 of gradient steps per step, "
+               f"got {a.updates_per_step}")  # fmt: skip
+        _check(
+            a.buffer_size >= a.minibatch,
+            "algo.buffer_size",
+            f"must hold at least one minibatch ({a.minibatch} steps), got {a.buffer_size}",
+        )
+        _check(_pos(a.alpha_init), "algo.alpha_init",
+               f"must be a finite number > 0, got {a.alpha_init}")  # fmt: skip
     _check(a.loss_penalty is None or (math.isfinite(a.loss_penalty) and a.loss_penalty >= 0),
            "algo.loss_penalty",
            f"must be finite and >= 0 (null: the effort of planner.force_max), "

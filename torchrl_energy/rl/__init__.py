@@ -5,6 +5,8 @@
   ``LossPenalty``; the observation), ``make_rl_env``.
 * :mod:`~torchrl_energy.rl.ppo`: ``torchrl-energy train algo=ppo`` (``ClipPPOLoss``, ``GAE``,
   ``Collector``, checkpoint and resume).
+* :mod:`~torchrl_energy.rl.sac`: ``torchrl-energy train algo=sac`` (``SACLoss``, twin Q,
+  ``SoftUpdate``, a replay buffer of every step; PPO's frame, checkpoint and resume).
 * :mod:`~torchrl_energy.rl.distill`: behaviour cloning of the pMPC's decisions into a small
   ``TensorDictModule`` (``torchrl-energy distill``), with DAgger-style relabelling.
 * :mod:`~torchrl_energy.rl.deploy`: the distilled policy as plain numpy (``distilled.npz``,
@@ -38,9 +40,13 @@ __all__ = [
 
 
 def train(cfg, echo=print) -> list[dict]:
-    """Run (or resume) a run of ``cfg.algo`` (``ppo``); returns the per-trial metrics."""
+    """Run (or resume) a run of ``cfg.algo`` (``ppo``, ``sac``); returns the per-trial metrics."""
     if cfg.algo.name == "ppo":
         from torchrl_energy.rl.ppo import train_ppo
 
         return train_ppo(cfg, echo=echo)
+    if cfg.algo.name == "sac":
+        from torchrl_energy.rl.sac import train_sac
+
+        return train_sac(cfg, echo=echo)
     raise ValueError(f"algo.name {cfg.algo.name!r} is not a torchrl_energy.rl algorithm")

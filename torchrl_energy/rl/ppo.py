@@ -168,7 +168,14 @@ def comparable(ident: dict) -> dict:
 
 
 class PPORun:
-    """One PPO run: build, iterate, checkpoint, resume (see the module docstring)."""
+    """One PPO run: build, iterate, checkpoint, resume (see the module docstring).
+
+    The run's frame (env, collection, trial rows, checkpoint and resume, logging) is shared by
+    the model-free algorithms; a subclass (``SACRun``) replaces :meth:`_build_learner`,
+    :meth:`update`, :meth:`_learner_state` and :meth:`_load_learner`.
+    """
+
+    ALGO = "ppo"
 
     def __init__(self, cfg: TrainConfig, echo=print, env=None):
         torch.set_num_threads(1)  # repeatable reductions; parallel sweep jobs share the cores
@@ -186,8 +193,22 @@ class PPORun:
         self.budget = a.budget_frames or max(1, int(round(a.budget_s / self.period)))
         obs_dim = self.env.observation_spec[OBSERVATION_KEY].shape[-1]
         init = float(self.control.normalized(torch.tensor(self.control.initial_force)))
+        self._build_learner(obs_dim, init)
+        self.metrics: list[dict] = []
+        self.iteration = 0
+        self.frames = 0
+        self.recorder = None
+        if not cfg.resume and (self.dir / "checkpoint.pt").exists():
+            old = self.dir.with_name(f"{self.dir.name}.{time.strftime('%Y%m%d-%H%M%S')}")
+            self.dir.rename(old)
+            echo(f"moved the previous run {self.dir} to {old}")
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    def _build_learner(self, obs_dim: int, init_action: float) -> None:
+        """The actor, the critic, ClipPPOLoss, GAE, the optimiser and the minibatch buffer."""
+        a = self.cfg.algo
         self.actor, self.critic = make_actor_critic(
-            obs_dim, a.hidden, self.env.full_action_spec["action"], a.init_std, init
+            obs_dim, a.hidden, self.env.full_action_spec["action"], a.init_std, init_action
         )
         self.loss = ClipPPOLoss(
             self.actor, self.critic, clip_epsilon=a.clip_epsilon,
@@ -201,15 +222,15 @@ class PPORun:
             sampler=SamplerWithoutReplacement(),
             batch_size=min(a.minibatch, self.frames_per_batch),
         )
-        self.metrics: list[dict] = []
-        self.iteration = 0
-        self.frames = 0
-        self.recorder = None
-        if not cfg.resume and (self.dir / "checkpoint.pt").exists():
-            old = self.dir.with_name(f"{self.dir.name}.{time.strftime('%Y%m%d-%H%M%S')}")
-            self.dir.rename(old)
-            echo(f"moved the previous run {self.dir} to {old}")
-        self.dir.mkdir(parents=True, exist_ok=True)
+
+    def _learner_state(self) -> dict:
+        return {"actor": self.actor.state_dict(), "critic": self.critic.state_dict(),
+                "optim": self.optim.state_dict()}  # fmt: skip
+
+    def _load_learner(self, state: dict) -> None:
+        self.actor.load_state_dict(state["actor"])
+        self.critic.load_state_dict(state["critic"])
+        self.optim.load_state_dict(state["optim"])
 
     @property
     def iterations(self) -> int:
@@ -289,7 +310,7 @@ class PPORun:
         for env_index, end, row in ended:
             interaction = (before + (end + 1) * n_envs) * self.period
             rows.append({
-                "trial": len(self.metrics) + len(rows), "policy": "ppo",
+                "trial": len(self.metrics) + len(rows), "policy": self.ALGO,
                 **{k: row[k] for k in ("grasp_duration", "held", "duration")},
                 "interaction_time": round(interaction, 3),
                 **{k: v for k, v in row.items() if k not in ("grasp_duration", "held", "duration")},
@@ -312,14 +333,12 @@ class PPORun:
     def checkpoint(self) -> None:
         state = {
             "version": CHECKPOINT_VERSION,
-            "algo": "ppo",
+            "algo": self.ALGO,
             "config": identity(self.cfg),
             "iteration": self.iteration,
             "frames": self.frames,
             "metrics": self.metrics,
-            "actor": self.actor.state_dict(),
-            "critic": self.critic.state_dict(),
-            "optim": self.optim.state_dict(),
+            **self._learner_state(),
             "torch_rng": torch.get_rng_state(),
         }
         save_checkpoint(state, self.dir)
@@ -329,8 +348,10 @@ class PPORun:
         state = load_checkpoint(path)
         if state is None:
             return False
-        if not isinstance(state, dict) or state.get("algo") != "ppo":
-            raise CheckpointError(f"checkpoint {path} is not a PPO run's (algo=ppo)")
+        if not isinstance(state, dict) or state.get("algo") != self.ALGO:
+            raise CheckpointError(
+                f"checkpoint {path} is not a {self.ALGO.upper()} run's (algo={self.ALGO})"
+            )
         if state.get("version") != CHECKPOINT_VERSION:
             raise CheckpointError(
                 f"checkpoint {path} has version {state.get('version')}, this code reads version "
@@ -344,9 +365,7 @@ class PPORun:
             )
         self.iteration, self.frames = state["iteration"], state["frames"]
         self.metrics = state["metrics"]
-        self.actor.load_state_dict(state["actor"])
-        self.critic.load_state_dict(state["critic"])
-        self.optim.load_state_dict(state["optim"])
+        self._load_learner(state)
         torch.set_rng_state(state["torch_rng"])
         return True
 
@@ -406,7 +425,7 @@ class PPORun:
         return self.metrics
 
     def progress_line(self, rows: list[dict]) -> str:
-        head = f"ppo iteration {self.iteration:>3}/{self.iterations}"
+        head = f"{self.ALGO} iteration {self.iteration:>3}/{self.iterations}"
         tail = f"interaction {self.interaction:7.1f} s"
         if not rows:
             return f"{head}  no trial ended  {tail}"
@@ -434,13 +453,13 @@ def train_ppo(cfg: TrainConfig, echo=print) -> list[dict]:
 
 
 def load_actor(run_dir: str | Path, env) -> ProbabilisticActor:
-    """A PPO run's actor from its checkpoint, for ``env`` (the run's force-control env)."""
+    """A PPO or SAC run's actor from its checkpoint, for ``env`` (the run's force-control env)."""
     path = Path(run_dir) / "checkpoint.pt"
     if not path.exists():
         raise CheckpointError(f"no checkpoint in {run_dir}")
     state = torch.load(path, weights_only=False)
-    if not isinstance(state, dict) or state.get("algo") != "ppo":
-        raise CheckpointError(f"checkpoint {path} is not a PPO run's (algo=ppo)")
+    if not isinstance(state, dict) or state.get("algo") not in ("ppo", "sac"):
+        raise CheckpointError(f"checkpoint {path} is not a PPO or SAC run's (algo=ppo, sac)")
     a = state["config"]["algo"]
     obs_dim = env.observation_spec[OBSERVATION_KEY].shape[-1]
     actor, _ = make_actor_critic(obs_dim, a["hidden"], env.full_action_spec["action"])
