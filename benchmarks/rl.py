@@ -1,17 +1,21 @@
-"""The energy reward for model-free RL, and the distilled policy: PPO against the MBRL loop.
+"""The energy reward for model-free RL, and the distilled policy: PPO and SAC against MBRL.
 
 For 0.9 kg and the three motions (zlift_900g, xzcircle_900g, yrotate_900g), ``--seeds`` runs of
-each algorithm on the same recipe (energy_tactile, its cost as PPO's reward):
+each algorithm on the same recipe (energy_tactile, its cost as the model-free reward):
 
 * MBRL: the learning loop, ``--mbrl-trials`` trials each (whole budget, no early stop);
-* PPO: ``torchrl-energy train algo=ppo algo.budget_s=--ppo-budget``.
+* PPO: ``torchrl-energy train algo=ppo algo.budget_s=--ppo-budget``;
+* SAC: ``torchrl-energy train algo=sac algo.budget_s=--sac-budget`` (``--algos`` picks the
+  model-free algorithms, both by default).
 
 Their learning curves (grasp duration and mean F* against simulated interaction time, median
 and IQR over seeds) share axes in ``learning_curves.png``. ``*_time_to_25s`` is the interaction
 time to a run's first trial held for the whole trial (median over seeds; null if the median run
 never got there); ``*_final_*`` the mean of a run's last 3 trials (median over seeds);
-``ppo_force_settled_s`` the interaction time after which PPO's mean F* stays within 10% of its
-final value (where it plateaus).
+``ppo_force_settled_s`` (``sac_...``) the interaction time after which the algorithm's mean F*
+stays within 10% of its final value (where it plateaus); ``mbrl_advantage_<algo>`` its time to
+the first 25 s grasp over MBRL's (the model's sample-efficiency ratio; null where either never
+got there).
 
 Each MBRL run is then distilled (``torchrl-energy distill``, ``--dagger`` rounds) and the
 distilled policy and the planner it came from run ``--eval-trials`` deterministic trials each in
@@ -25,13 +29,14 @@ policy as deployed (``distilled.npz`` through ``DeployedPolicy``: numpy, the dec
 the rate-limit projection) and as the ``TensorDictModule`` the env rollouts run
 (``distilled_module_*``: the same function).
 
-    python benchmarks/rl.py [--quick] [--seeds 3] [--ppo-budget 5000] [--mbrl-trials 10]
-                            [--dagger 3] [--eval-trials 3] [--workers 2] [--no-100hz]
+    python benchmarks/rl.py [--quick] [--seeds 3] [--algos ppo,sac] [--ppo-budget 5000]
+                            [--sac-budget 2500] [--mbrl-trials 10] [--dagger 3]
+                            [--eval-trials 3] [--workers 2] [--no-100hz]
 
 Resumable: a finished run (its ``done`` file) is reused, an interrupted one resumed. ``--quick``
-(Z-lift only, one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 2 trials, PPO 9 s,
-one DAgger round, one evaluation trial, 1 s at 100 Hz) runs in ``benchmarks/out/rl_quick``.
-The last line of output is one JSON object.
+(Z-lift only, one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 2 trials, PPO and
+SAC 6 s each (SAC with minibatches of 16 steps), one DAgger round, one evaluation trial, 1 s at
+100 Hz) runs in ``benchmarks/out/rl_quick``. The last line of output is one JSON object.
 """
 
 from __future__ import annotations
@@ -202,9 +207,9 @@ def plot_curves(runs: list[dict], path: str, tasks: dict[str, str] = TASKS) -> N
     axes = fig.subplots(2, len(tasks), squeeze=False)
     fig.subplots_adjust(left=0.06, right=0.98, bottom=0.08, top=0.94, wspace=0.3, hspace=0.3)
     end_all = max((r["metrics"][-1]["interaction_time"] for r in runs if r["metrics"]), default=1)
-    colors = {"mbrl": "tab:blue", "ppo": "tab:orange"}
+    colors = {"mbrl": "tab:blue", "ppo": "tab:orange", "sac": "tab:green"}
     for col, (motion, task) in enumerate(tasks.items()):
-        for algo in ("mbrl", "ppo"):
+        for algo in colors:
             rs = [r for r in runs if r["task"] == task and r["algo"] == algo and r["metrics"]]
             if not rs:
                 continue
@@ -242,6 +247,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--quick", action="store_true")
     p.add_argument("--seeds", type=int, default=None)
     p.add_argument("--ppo-budget", type=float, default=None, help="s of interaction per PPO run")
+    p.add_argument("--sac-budget", type=float, default=None, help="s of interaction per SAC run")
+    p.add_argument("--algos", default="ppo,sac", help="the model-free algorithms (ppo,sac)")
     p.add_argument("--mbrl-trials", type=int, default=None)
     p.add_argument("--dagger", type=int, default=None, help="DAgger rounds of the distillation")
     p.add_argument("--eval-trials", type=int, default=None)
@@ -251,7 +258,12 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
     q = args.quick
     seeds = args.seeds or (1 if q else 3)
-    ppo_budget = args.ppo_budget or (9.0 if q else 5000.0)
+    ppo_budget = args.ppo_budget or (6.0 if q else 5000.0)
+    sac_budget = args.sac_budget or (6.0 if q else 2500.0)
+    algos = [x for x in args.algos.split(",") if x]
+    if any(x not in ("ppo", "sac") for x in algos):
+        p.error(f"--algos: ppo and/or sac, got {args.algos!r}")
+    budgets = {"ppo": ppo_budget, "sac": sac_budget}
     mbrl_trials = args.mbrl_trials or (2 if q else 10)
     dagger = args.dagger if args.dagger is not None else (1 if q else 3)
     eval_trials = args.eval_trials or (1 if q else 3)
@@ -262,8 +274,10 @@ def main(argv: list[str] | None = None) -> dict:
     tasks = {"z_lift": TASKS["z_lift"]} if q else TASKS  # --quick: Z-lift only
     jobs = [("mbrl", t, s, out, [*short, f"loop.trials={mbrl_trials}", "loop.success_trials=0"])
             for t in tasks.values() for s in range(seeds)]  # fmt: skip
-    jobs += [("ppo", t, s, out, [*short, f"algo.budget_s={ppo_budget}"])
-             for t in tasks.values() for s in range(seeds)]  # fmt: skip
+    # --quick: SAC's minibatch fits its few steps, so that it updates at all
+    small = {"sac": ["algo.minibatch=16"]} if q else {}
+    jobs += [(algo, t, s, out, [*short, f"algo.budget_s={budgets[algo]}", *small.get(algo, [])])
+             for algo in algos for t in tasks.values() for s in range(seeds)]  # fmt: skip
     rates = (10,) if args.no_100hz else (10, 100)
     steps = 300 if q else 2000
     # one pool for every stage: its workers import torch, torchrl and MuJoCo once
@@ -283,7 +297,8 @@ def main(argv: list[str] | None = None) -> dict:
                   if (x["task"], x["seed"]) == (e["task"], e["seed"])})  # fmt: skip
     motions = []
     for motion, task in tasks.items():
-        rs = {a: [r for r in runs if r["task"] == task and r["algo"] == a] for a in ("mbrl", "ppo")}
+        rs = {a: [r for r in runs if r["task"] == task and r["algo"] == a]
+              for a in ("mbrl", *algos)}  # fmt: skip
         target = rs["mbrl"][0]["target"]
         es = [e for e in evals if e["task"] == task]
 
@@ -293,18 +308,27 @@ def main(argv: list[str] | None = None) -> dict:
         def runs_of(algo, f, rs=rs):
             return _median([f(r["metrics"]) for r in rs[algo]])
 
+        def model_free(algo, rs=rs, runs_of=runs_of, target=target):
+            first = runs_of(algo, lambda m, t=target: _first_full(m, t))
+            mbrl = runs_of("mbrl", lambda m, t=target: _first_full(m, t))
+            return {
+                f"{algo}_time_to_25s": first,
+                f"{algo}_final_duration": runs_of(algo, lambda m: _tail(m, "grasp_duration")),
+                f"{algo}_final_force": runs_of(algo, lambda m: _tail(m, "mean_force")),
+                f"{algo}_force_settled_s": runs_of(algo, _settled),
+                f"{algo}_trials": runs_of(algo, len),
+                f"{algo}_lost_trials": sum(not m["held"] for r in rs[algo] for m in r["metrics"]),
+                f"mbrl_advantage_{algo}": (round(first / mbrl, 1)
+                                           if first is not None and mbrl else None),
+            }  # fmt: skip
+
         row = {
             "motion": motion,
             "seeds": seeds,
             "mbrl_time_to_25s": runs_of("mbrl", lambda m, t=target: _first_full(m, t)),
-            "ppo_time_to_25s": runs_of("ppo", lambda m, t=target: _first_full(m, t)),
             "mbrl_final_duration": runs_of("mbrl", lambda m: _tail(m, "grasp_duration")),
             "mbrl_final_force": runs_of("mbrl", lambda m: _tail(m, "mean_force")),
-            "ppo_final_duration": runs_of("ppo", lambda m: _tail(m, "grasp_duration")),
-            "ppo_final_force": runs_of("ppo", lambda m: _tail(m, "mean_force")),
-            "ppo_force_settled_s": runs_of("ppo", _settled),
-            "ppo_trials": runs_of("ppo", len),
-            "ppo_lost_trials": sum(not m["held"] for r in rs["ppo"] for m in r["metrics"]),
+            **{k: v for algo in algos for k, v in model_free(algo).items()},
             "distilled_final_duration": pooled(10, "distilled", "grasp_duration"),
             "planner_final_duration": pooled(10, "planner", "grasp_duration"),
             "distilled_force": pooled(10, "distilled", "mean_force"),
@@ -340,7 +364,9 @@ def main(argv: list[str] | None = None) -> dict:
         },  # fmt: skip
         "seeds": seeds,
         "mbrl_trials": mbrl_trials,
+        "algos": algos,
         "ppo_budget_s": ppo_budget,
+        "sac_budget_s": sac_budget,
         "trial_s": 3.0 if q else 25.0,
         "dagger": dagger,
         "eval_trials": eval_trials,
