@@ -217,9 +217,13 @@ def run_signals(run_dir: str) -> list[dict] | None:
         e = (residual_vector(ref, state.shape[-1]) * state).sum(-1)
         has_ref = ref.squeeze(-1) > 0
         e = torch.where(has_ref, e, torch.zeros_like(e)).abs()
-        trial = {"policy": row["policy"], "held": bool(row["held"]), "force": row["mean_force"],
-                 "grasp_duration": row["grasp_duration"], "control_period": period,
-                 "residual": e.tolist(), "has_reference": has_ref.long().tolist()}  # fmt: skip
+        # fixed_force.lead_times's convention: a lost trial lasted its steps (the loss happens
+        # at the end of the last), where the loop's grasp_duration counts the steps before it
+        held = bool(row["held"])
+        trial = {"policy": row["policy"], "held": held, "force": row["mean_force"],
+                 "grasp_duration": row["grasp_duration"] if held else steps * period,
+                 "control_period": period, "residual": e.tolist(),
+                 "has_reference": has_ref.long().tolist()}  # fmt: skip
         if state.shape[-1] == 11:
             trial["dissipation"] = state[:, 10].tolist()
         trials.append(trial)

@@ -373,7 +373,8 @@ def render_dynamic_comparison(data: Path, docs: Path | None = None) -> str:
                       f"{_num(v['time_to_25s'])}") for m in learning]  # fmt: skip
         lines.append(f"| {t} | " + " | ".join(cells) + " |")
     sep = summ["separated"]
-    lines += ["", f"- Pairs on which the learning methods do not all tie (one ends >= 1 s shorter, "
+    lines += ["", f"- Pairs on which the paper's four learning methods do not all tie (one ends "
+              f">= 1 s shorter, "
               f"or one slips >= 2x another with >= {comparison.SLIP_TIE_FLOOR_MM:g} mm): "
               f"{len(sep)} of {len(tasks)} ({', '.join(sep) or 'none'}; target >= 3)."]  # fmt: skip
     ours, upper = "energy_tactile", "interaction_observed"

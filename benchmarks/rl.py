@@ -27,7 +27,7 @@ predicts 0.1 s steps, the distilled policy reads energy per second. Latency: a s
 forward of each on one core, in one process, on the run's own states (p50, p99); the distilled
 policy as deployed (``distilled.npz`` through ``DeployedPolicy``: numpy, the decision including
 the rate-limit projection) and as the ``TensorDictModule`` the env rollouts run
-(``distilled_module_*``: the same function).
+(``distilled_*``: the same function; ``deployed_*`` the numpy form).
 
     python benchmarks/rl.py [--quick] [--seeds 3] [--algos ppo,sac] [--ppo-budget 5000]
                             [--sac-budget 2500] [--mbrl-trials 10] [--dagger 3]
@@ -196,7 +196,7 @@ def _median(xs):
 
 
 def plot_curves(runs: list[dict], path: str, tasks: dict[str, str] = TASKS) -> None:
-    """Grasp duration and mean F* vs interaction time, MBRL and PPO on the same axes per motion
+    """Grasp duration and mean F* vs interaction time, MBRL, PPO and SAC on the same axes per motion
     (each run faint; median and IQR over seeds on a common time grid)."""
     import numpy as np
     from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -351,13 +351,14 @@ def main(argv: list[str] | None = None) -> dict:
         "motions": motions,
         # the distilled policy as deployed (distilled.npz, numpy: the decision with its rate-limit
         # projection), and as the TensorDictModule the env rollouts use (the same function)
-        "distilled_p50_ms": latency["deployed"]["p50_ms"],
-        "distilled_p99_ms": latency["deployed"]["p99_ms"],
-        "distilled_module_p50_ms": latency["distilled"]["p50_ms"],
-        "distilled_module_p99_ms": latency["distilled"]["p99_ms"],
+        "deployed_p50_ms": latency["deployed"]["p50_ms"],
+        "deployed_p99_ms": latency["deployed"]["p99_ms"],
+        "distilled_p50_ms": latency["distilled"]["p50_ms"],
+        "distilled_p99_ms": latency["distilled"]["p99_ms"],
         "planner_p50_ms": latency["planner"]["p50_ms"],
         "planner_p99_ms": latency["planner"]["p99_ms"],
         "latency_ratio_p50": latency["ratio_p50"],
+        "deployed_latency_ratio_p50": latency["deployed_ratio_p50"],
         "real_time_at_100hz": {
             "distilled": latency["deployed"]["p99_ms"] < 10.0,
             "planner": latency["planner"]["p99_ms"] < 10.0,

@@ -34,30 +34,32 @@ def run_dir(tmp_path_factory):
 
 
 def test_the_terms_add_up_to_the_planners_expected_cost(run_dir):
-    """energy term + effort term = PMPC.sequence_cost for the same particles; the effort term
-    is effort_weight x H x (F / force_scale)^2; the states are the last learned trial's."""
+    """energy term + effort term = PMPC.sequence_cost of the same particles at the same state;
+    the effort term is effort_weight x H x (F / force_scale)^2; the energy term is >= 0 (squared
+    residuals and variances); the state is the last learned trial's first one with a reference."""
     from torchrl_energy.rl.distill import planner_data, restore_run
 
     cl = load("cost_landscape")
-    r = cl.landscape(str(run_dir), states=4, seed=3)
-    assert r["trial"] == 2 and r["states"] == 4 and r["method"] == "energy_tactile"
+    r = cl.landscape(str(run_dir), states=1, seed=3)
+    assert r["trial"] == 2 and r["states"] == 1 and r["method"] == "energy_tactile"
     run = restore_run(run_dir)
     p, data = run.planner, planner_data(run)
     grid = torch.tensor(cl.GRID, dtype=torch.float64)
     effort = p.cost.effort_weight * p.horizon * (grid / p.cost.force_scale) ** 2
     assert torch.allclose(torch.tensor(r["curves"]["effort"], dtype=torch.float64), effort,
                           atol=1e-4)  # fmt: skip
-    # the median energy term at one state set: recompute one state's total directly
-    i = int(torch.nonzero(data.trial == 2)[-1])
+    idx = torch.nonzero(data.trial == 2).squeeze(-1)
+    i = int(idx[data.reference[idx, 0] > 0][0])
     forces = grid.unsqueeze(-1).expand(len(grid), p.horizon)
     w = p.model.sample_weights(p.particles, generator=torch.Generator().manual_seed(3))
     with torch.no_grad():
         total = p.sequence_cost(data.state[i], data.reference[i],
                                 p._horizon_inputs(data.time[i].reshape(())), forces, w)  # fmt: skip
-    assert torch.isfinite(total).all() and (total >= effort.to(total.dtype) - 1e-6).all()
-    q1, med, q3 = (torch.tensor(q) for q in r["curves"]["energy_q"])
-    assert ((q1 <= med + 1e-9) & (med <= q3 + 1e-9)).all() and (q1 >= -1e-6).all()
-    assert r["argmin_total"] in cl.GRID and r["chosen_force"] > 0
+    q1, med, q3 = (torch.tensor(q, dtype=torch.float64) for q in r["curves"]["energy_q"])
+    assert torch.equal(q1, med) and torch.equal(med, q3)  # one state: its own curve
+    energy = total.double() - effort
+    assert torch.allclose(med, energy, rtol=1e-4, atol=1e-3), (med - energy).abs().max()
+    assert (med >= -1e-6).all() and r["argmin_total"] in cl.GRID and r["chosen_force"] > 0
     run.env.close()
 
 

@@ -214,9 +214,11 @@ def test_lead_times_of_learned_losses_from_a_runs_checkpoint(tmp_path):
     # the lost trial's ripple stays under the held trials' 99th percentile until its spikes
     parts = [trial(30), trial(80), trial(80, spike_e=60, spike_d=70, ripple=0.3), trial(80)]
     policies = ["random", "learned", "learned", "learned"]
-    rows = [{"trial": k, "policy": pol, "duration": len(p) * 0.1, "grasp_duration": len(p) * 0.1,
-             "held": k != 2 and k != 0, "mean_force": 6.0}
-            for k, (p, pol) in enumerate(zip(parts, policies, strict=True))]  # fmt: skip
+    held = [False, True, False, True]
+    # the loop's rows: a lost trial's grasp_duration counts the steps before the losing one
+    rows = [{"trial": k, "policy": pol, "duration": len(p) * 0.1,
+             "grasp_duration": (len(p) - (0 if h else 1)) * 0.1, "held": h, "mean_force": 6.0}
+            for k, (p, pol, h) in enumerate(zip(parts, policies, held, strict=True))]  # fmt: skip
     state = torch.cat(parts)
     data = TensorDict({"next": {"energy": {"state": state.float(),
                                            "valid": torch.ones(len(state), 1, dtype=torch.bool)}}},

@@ -194,7 +194,8 @@ def _distill(argv: list[str]) -> int:
                    distilled_p50_ms=lat["distilled"]["p50_ms"],
                    distilled_p99_ms=lat["distilled"]["p99_ms"],
                    planner_p50_ms=lat["planner"]["p50_ms"], planner_p99_ms=lat["planner"]["p99_ms"],
-                   latency_ratio_p50=lat["ratio_p50"])  # fmt: skip
+                   latency_ratio_p50=lat["ratio_p50"],
+                   deployed_latency_ratio_p50=lat["deployed_ratio_p50"])  # fmt: skip
     print(json.dumps(out))
     return 0
 

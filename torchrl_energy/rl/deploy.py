@@ -56,7 +56,8 @@ def export_numpy(net: nn.Module, *, force_bounds: tuple[float, float], force_flo
 
 
 def export_policy(path: str | Path, out: str | Path | None = None) -> Path:
-    """``distilled.pt`` -> ``distilled.npz`` (default: beside it); returns the written path."""
+    """``<name>.pt`` -> ``<name>.npz`` (default: beside it; a run directory's ``distilled.pt``
+    -> its ``distilled.npz``); returns the written path."""
     from torchrl_energy.rl.distill import load_distilled
 
     module, meta = load_distilled(path)
@@ -68,7 +69,9 @@ def export_policy(path: str | Path, out: str | Path | None = None) -> Path:
                           max_force_decrease=cfg["max_force_decrease"],
                           control_period=meta["control_period"])  # fmt: skip
     path = Path(path)
-    out = (path if path.is_dir() else path.parent) / DEPLOYED if out is None else Path(out)
+    if out is None:
+        out = path / DEPLOYED if path.is_dir() else path.with_suffix(".npz")
+    out = Path(out)
     tmp = out.with_name(out.name + ".tmp.npz")
     np.savez(tmp, **arrays)
     tmp.replace(out)
@@ -115,9 +118,12 @@ class DeployedPolicy:
         n = sum(k.startswith("w") for k in arrays)
         self.weights = [np.ascontiguousarray(arrays[f"w{i}"]) for i in range(n)]
         self.biases = [np.ascontiguousarray(arrays[f"b{i}"]) for i in range(n)]
-        (self.alpha, self.gamma, self.step, self.f_min, self.f_max, self.floor,
-         self.initial_force, self.max_force_change, self.max_force_decrease,
+        (self.alpha, self.gamma, self.step, self.f_min, self.f_max, floor, initial,
+         self.max_force_change, self.max_force_decrease,
          self.control_period) = (float(v) for v in arrays["control"])  # fmt: skip
+        # GraspForceControl's rule: the floor within the bounds, the initial force above it
+        self.floor = min(max(floor, self.f_min), self.f_max)
+        self.initial_force = min(max(initial, self.floor), self.f_max)
         self.obs_dim = self.weights[0].shape[1]
 
     def action(self, observation) -> float:

@@ -590,8 +590,9 @@ def compare_latency(run_dir: str | Path, path: str | Path | None = None, calls: 
     """The distilled policy's and its planner's single-sample latency on one core, on the run's
     own states: ``{"deployed": {p50_ms, p99_ms}, "distilled": {...}, "planner": {...},
     "ratio_p50": ...}``: ``deployed`` the numpy form (``distilled.npz``, the decision with its
-    rate-limit projection), ``distilled`` the ``TensorDictModule`` (the requested action only),
-    ``ratio_p50`` the planner's p50 over the deployed form's."""
+    rate-limit projection), ``distilled`` the ``TensorDictModule`` (the requested action only);
+    ``ratio_p50`` the planner's p50 over the module's, ``deployed_ratio_p50`` over the deployed
+    form's."""
     from torchrl_energy.rl.deploy import DeployedPolicy, export_policy
 
     path = Path(path or Path(run_dir) / DISTILLED)
@@ -607,5 +608,8 @@ def compare_latency(run_dir: str | Path, path: str | Path | None = None, calls: 
         "planner": latency(run.planner, plan_in, calls=planner_calls, warmup=5),
     }
     run.env.close()
-    out["ratio_p50"] = round(out["planner"]["p50_ms"] / max(out["deployed"]["p50_ms"], 1e-9), 1)
+    out["ratio_p50"] = round(out["planner"]["p50_ms"] / max(out["distilled"]["p50_ms"], 1e-9), 1)
+    out["deployed_ratio_p50"] = round(
+        out["planner"]["p50_ms"] / max(out["deployed"]["p50_ms"], 1e-9), 1
+    )
     return out

@@ -103,6 +103,10 @@ class SACRun(PPORun):
             self._fit_q_standardisation(obs)
         self.buffer.extend(batch)
         if len(self.buffer) < self.buffer.batch_size:
+            if self.frames >= self.budget:  # the run ends without a single update
+                self.echo(f"warning: the buffer holds {len(self.buffer)} steps, fewer than one "
+                          f"minibatch (algo.minibatch={a.minibatch}): SAC never updated; "
+                          "lower algo.minibatch or raise the budget")  # fmt: skip
             return {}
         n = max(1, int(round(a.updates_per_step * batch.numel())))
         sums = {"loss_actor": 0.0, "loss_qvalue": 0.0, "loss_alpha": 0.0, "alpha": 0.0,
@@ -122,7 +126,7 @@ class SACRun(PPORun):
     @torch.no_grad()
     def _fit_q_standardisation(self, obs: torch.Tensor) -> None:
         """The Q networks' (and their targets') observation standardisation, from the first
-        batch: fitted before any update, so no function changes."""
+        batch, set before their first update (untrained, there is no function to keep)."""
         x = obs.reshape(-1, obs.shape[-1]).float()
         loc = x.mean(0)
         std = x.std(0) if x.shape[0] > 1 else torch.zeros_like(loc)
