@@ -787,7 +787,9 @@ def collect_dynamic(out: Path, data: Path) -> dict:
     for name, command in DYNAMIC_FILES.items():
         src = out / f"{name}.json"
         if src.exists():
-            record = {"command": command, "date": datetime.date.today().isoformat(),
+            # the date the analysis wrote its file, not the date it was collected
+            measured = datetime.date.fromtimestamp(src.stat().st_mtime).isoformat()
+            record = {"command": command, "date": measured,
                       "machine": machine(), "result": json.loads(src.read_text())}  # fmt: skip
             (data / f"{name}.json").write_text(json.dumps(record, indent=1))
             found[name] = True
