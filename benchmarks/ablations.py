@@ -23,7 +23,8 @@ so every variant is compared at trials 8-10 like the method comparison. On the d
 ``full`` variant's runs are the method comparison's (``benchmarks/out/dynamic_comparison``, beside
 ``--out``; same
 command line and seeds: a finished run there is reused, a missing one is run there). Finished runs
-are skipped, so rerunning resumes. ``--quick``: seed 0, one pair per tier, 4 trials, two variants.
+are skipped, so rerunning resumes. ``--quick``: seed 0, one pair per tier, 4 trials, two variants;
+``--variants`` and ``--seeds`` run a part (e.g. ``--tier dynamic --variants taxels --seeds 0``).
 
 Per tier, variant and pair: final grasp duration, final F* over the pair's least holding force
 (dynamic tier), learned trials lost, and the interaction time to the first 25 s grasp. The last
@@ -125,10 +126,21 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--tier", choices=("default", "dynamic", "both"), default="both")
     p.add_argument("--out", default=OUT)
     p.add_argument("--jobs", type=int, default=2)
+    p.add_argument(
+        "--variants",
+        default=None,
+        help=f"a comma-separated subset of {','.join(VARIANTS)} (default: all)",
+    )
+    p.add_argument("--seeds", default=None, help=f"comma-separated seeds (default: {SEEDS})")
     args = p.parse_args(argv)
     tiers = ("default", "dynamic") if args.tier == "both" else (args.tier,)
     variants = ("full", "no_energy") if args.quick else tuple(VARIANTS)
-    seeds = "0" if args.quick else SEEDS
+    if args.variants:
+        variants = tuple(v for v in args.variants.split(",") if v)
+        unknown = [v for v in variants if v not in VARIANTS]
+        if unknown:
+            p.error(f"--variants: unknown {unknown}; choose from {', '.join(VARIANTS)}")
+    seeds = args.seeds or ("0" if args.quick else SEEDS)
     trials = 4 if args.quick else 10
     start = time.time()
     if not args.summarize_only:
