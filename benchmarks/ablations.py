@@ -57,10 +57,15 @@ TIERS = {
 }
 SEEDS = "0,1,2"
 OUT = "benchmarks/out/ablations"
+# shown beside the variants on the dynamic tier, never run here: the method comparison's
+# Energy-Tactile+Slip runs, the arm that the taxels variant controls for
+REUSED = {"with_dissipation": "energy_tactile_slip"}
 
 
 def label(variant: str) -> str:
     """The run-name label of a variant (``full`` is the recipe's own name)."""
+    if variant in REUSED:
+        return REUSED[variant]
     return "energy_tactile" if variant == "full" else f"energy_tactile_{variant}"
 
 
@@ -69,7 +74,7 @@ def out_dir(tier: str, variant: str, out: str, quick: bool = False) -> str:
     with whole runs, which would skip them as finished."""
     if quick:
         return os.path.join(out + "_quick", tier)
-    if tier == "dynamic" and variant == "full":  # the comparison's Energy-Tactile runs, beside
+    if tier == "dynamic" and (variant == "full" or variant in REUSED):  # the comparison's runs
         return os.path.join(os.path.dirname(os.path.normpath(out)), "dynamic_comparison")
     return os.path.join(out, tier)
 

@@ -152,13 +152,14 @@ def collect_ablations(out: Path, data: Path) -> dict:
     """The ablation runs -> ``docs/data/ablation_runs.json``: ``{tier: {variant: {task: [runs]}}}``
     (the dynamic tier's ``full`` variant from the method comparison's runs)."""
     seeds = ablations.SEEDS.split(",")
-    found = ablations.load(str(out / "ablations"), ablations.TIERS, ablations.VARIANTS, seeds)
-    if not any(v != "full" for variants in found.values() for v in variants):
-        return {}  # the method comparison's Energy-Tactile runs alone are no ablation
+    variants = [*ablations.VARIANTS, *ablations.REUSED]
+    found = ablations.load(str(out / "ablations"), ablations.TIERS, variants, seeds)
+    if not any(v in ablations.VARIANTS and v != "full" for by in found.values() for v in by):
+        return {}  # the method comparison's runs alone are no ablation
     runs = {tier: {v: {t: [_trim(r) for r in rs] for t, rs in by.items()}
                    for v, by in variants.items()} for tier, variants in found.items()}  # fmt: skip
     plan = {"tiers": {k: list(v) for k, v in ablations.TIERS.items()},
-            "variants": ablations.VARIANTS, "seeds": seeds, "trials": 10,
+            "variants": variants, "seeds": seeds, "trials": 10,
             "command": "python benchmarks/ablations.py"}  # fmt: skip
     (data / "ablation_runs.json").write_text(json.dumps(
         {"runs": runs, "plan": plan, "date": datetime.date.today().isoformat(),

@@ -267,13 +267,17 @@ def test_ablation_runs_summary_and_table(tmp_path):
         write_run(out / "dynamic_comparison", "dyn_zlift_900g", "energy_tactile", seed, held)
         write_run(out / "ablations" / "dynamic", "dyn_zlift_900g", "energy_tactile_no_effort",
                   seed, lost if seed else held)  # fmt: skip
+    # the comparison's Energy-Tactile+Slip runs join the dynamic tier's table as the taxels
+    # variant's other arm (seed 0 only here)
+    write_run(out / "dynamic_comparison", "dyn_zlift_900g", "energy_tactile_slip", 0,
+              [row(k, 25.0 * (k + 1), 25.0, 5.0) for k in range(3)])  # fmt: skip
     for d in out.glob("*/*/*_seed*"):
         (d / "done").write_text("finished\n")
     for d in out.glob("dynamic_comparison/*_seed*"):
         (d / "done").write_text("finished\n")
     data = tmp_path / "data"
     data.mkdir()
-    assert results.collect_ablations(out, data) == {"ablation_runs": 12}
+    assert results.collect_ablations(out, data) == {"ablation_runs": 13}
     text = results.render_ablations(data)
     # default tier: full holds on 1 of 1 pair, no_energy's median final is 10.3 s, 2 x 3 lost
     assert "| full | 3 of 9 | 1 of 1 | 0 of 9 | 6.0 | - |" in text
@@ -282,3 +286,12 @@ def test_ablation_runs_summary_and_table(tmp_path):
     # dynamic tier: full from the comparison's directory; no_effort lost on 2 of 3 seeds
     assert "| full | 3 of 51 | 1 of 1 | 0 of 9 | 6.0 | - |" in text
     assert "| no_effort | 3 of 51 | 0 of 1 | 4 of 9 | 3.0 | - |" in text
+    assert "| with_dissipation | 1 of 51 | 1 of 1 | 0 of 3 | 5.0 | - |" in text
+    assert "| dyn_zlift_900g | 25.0 s / 6.0 N | 10.3 s / 3.0 N | 25.0 s / 5.0 N |" in text
+    # the comparison's runs alone are no ablation
+    only = tmp_path / "only"
+    write_run(only / "dynamic_comparison", "dyn_zlift_900g", "energy_tactile_slip", 0, held)
+    (only / "dynamic_comparison" / "dyn_zlift_900g_energy_tactile_slip_seed0" / "done").write_text(
+        "finished\n"
+    )
+    assert results.collect_ablations(only, tmp_path / "data2") == {}
