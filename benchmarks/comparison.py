@@ -236,15 +236,17 @@ def dynamic_leads(out: str, tasks, seeds) -> dict:
     percentile of the signal over the run's held trials (what a deployed system has seen), a
     lead is counted for each learned trial lost after >= 5 s, ``false_alarms`` are the run's
     held trials with a step above it; ``*_after_warmup`` leaves the first 2 s of every trial
-    out. ``lead_share_0p5s``: the share of those lost trials warned >= 0.5 s ahead."""
+    out, ``*_fa10`` calibrates the threshold so that at most 10% of the run's held trials alarm.
+    ``lead_share_0p5s``: the share of those lost trials warned >= 0.5 s ahead."""
     import fixed_force
 
     result: dict = {}
     for method in LEAD_METHODS:
         signals = ("residual", "dissipation") if method.endswith("_slip") else ("residual",)
-        acc = {sig: {"lead_times": [], "lead_times_after_warmup": [],
+        acc = {sig: {"lead_times": [], "lead_times_after_warmup": [], "lead_times_fa10": [],
                      "held_trials_with_alarm": [0, 0],
-                     "held_trials_with_alarm_after_warmup": [0, 0]}
+                     "held_trials_with_alarm_after_warmup": [0, 0],
+                     "held_trials_with_alarm_fa10": [0, 0]}
                for sig in signals}  # fmt: skip
         runs = 0
         for task in tasks:
@@ -267,15 +269,17 @@ def dynamic_leads(out: str, tasks, seeds) -> dict:
                             v[1] += lead[key][1]
         result[method] = {"runs": runs}
         for sig, a in acc.items():
-            leads, late = a["lead_times"], a["lead_times_after_warmup"]
+
+            def share(xs):
+                return round(sum(x >= 0.5 for x in xs) / len(xs), 3) if xs else None
+
             result[method][sig] = {
-                "lost_trials": len(leads),
-                "lead_share_0p5s": (round(sum(x >= 0.5 for x in leads) / len(leads), 3)
-                                    if leads else None),
-                "lead_share_0p5s_after_warmup": (round(sum(x >= 0.5 for x in late) / len(late), 3)
-                                                 if late else None),
+                "lost_trials": len(a["lead_times"]),
+                "lead_share_0p5s": share(a["lead_times"]),
+                "lead_share_0p5s_after_warmup": share(a["lead_times_after_warmup"]),
+                "lead_share_0p5s_fa10": share(a["lead_times_fa10"]),
                 **a,
-            }  # fmt: skip
+            }
     return result
 
 

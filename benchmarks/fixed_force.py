@@ -168,6 +168,7 @@ BAND_SLIP_MM = 2.0  # a trial that slipped this much is in the partial-slip band
 BAND_HELD_S = 5.0  # ... and so is one lost after holding this long
 LEAD_PERCENTILE = 99.0
 LEAD_WARMUP_S = 2.0  # the variant that ignores the first seconds (start ramp, first references)
+LEAD_FALSE_ALARM = 0.1  # the calibrated variant: at most this share of held trials alarms
 _ENVS: dict = {}  # per worker process: built envs by (task, duration)
 
 
@@ -321,7 +322,11 @@ def lead_times(trials: list[dict], key: str) -> dict:
     pair's held trials. For each trial lost after >= 5 s, ``lead_times``: from the end of the
     first step above the threshold to the loss (0 when no step is). ``held_trials_with_alarm``:
     held trials with a step above it (false alarms, of how many). ``*_after_warmup``: the same
-    with the first ``LEAD_WARMUP_S`` of every trial left out, threshold and alarm alike."""
+    with the first ``LEAD_WARMUP_S`` of every trial left out, threshold and alarm alike.
+    ``*_fa10``: the rule calibrated to a false-alarm budget, with the warm-up left out: the
+    threshold is the lowest peak signal of the held trials that at most ``LEAD_FALSE_ALARM`` of
+    them exceed (numpy's "higher" quantile of their peaks), so at most 10% of held trials
+    alarm, and a lost trial's lead runs from its first step above it."""
     held = [t for t in trials if t["held"]]
     ref = [e for t in held for e, h in zip(t[key], t["has_reference"], strict=True) if h]
     threshold = _percentile(ref, LEAD_PERCENTILE)
@@ -329,6 +334,16 @@ def lead_times(trials: list[dict], key: str) -> dict:
     late = [e for t in held for e, h in list(zip(t[key], t["has_reference"],
                                                   strict=True))[k0:] if h]  # fmt: skip
     late_threshold = _percentile(late, LEAD_PERCENTILE)
+    import numpy as np
+
+    def peak(t):
+        xs = [e for e, h in list(zip(t[key], t["has_reference"], strict=True))[k0:] if h]
+        return max(xs, default=0.0)
+
+    peaks = [peak(t) for t in held]
+    fa_threshold = (float(np.quantile(peaks, 1.0 - LEAD_FALSE_ALARM, method="higher"))
+                    if peaks else float("inf"))  # fmt: skip
+    fa_leads = []
     leads, lead_rows, false_alarms, late_alarms, late_leads = [], [], [], [], []
     for t in trials:
         above = [e > threshold for e in t[key]]
@@ -352,6 +367,9 @@ def lead_times(trials: list[dict], key: str) -> dict:
         leads.append(lead)
         late_at = (late_above[0] + 1) * dt if late_above else t["grasp_duration"]
         late_leads.append(round(t["grasp_duration"] - late_at, 2))
+        fa_above = [k for k, e in enumerate(t[key]) if k >= k0 and e > fa_threshold]
+        fa_at = (fa_above[0] + 1) * dt if fa_above else t["grasp_duration"]
+        fa_leads.append(round(t["grasp_duration"] - fa_at, 2))
         lead_rows.append({"force": t["force"], "lost_at": t["grasp_duration"], "lead": lead,
                           "warned": first is not None,
                           "final_run": round(max(run, 0.0), 2)})  # fmt: skip
@@ -362,6 +380,9 @@ def lead_times(trials: list[dict], key: str) -> dict:
         "held_trials_with_alarm": [sum(false_alarms), len(false_alarms)],
         "lead_times_after_warmup": late_leads,
         "held_trials_with_alarm_after_warmup": [sum(late_alarms), len(late_alarms)],
+        "threshold_fa10": fa_threshold if peaks else None,
+        "lead_times_fa10": fa_leads,
+        "held_trials_with_alarm_fa10": [sum(x > fa_threshold for x in peaks), len(peaks)],
     }
 
 
@@ -404,6 +425,8 @@ def dynamic_analysis(pairs: dict[str, list[dict]], imputed_above_clear: bool = T
             "held_trials_with_alarm": lead["held_trials_with_alarm"],
             "lead_times_after_warmup": lead["lead_times_after_warmup"],
             "held_trials_with_alarm_after_warmup": lead["held_trials_with_alarm_after_warmup"],
+            "lead_times_fa10": lead["lead_times_fa10"],
+            "held_trials_with_alarm_fa10": lead["held_trials_with_alarm_fa10"],
             "duration": max(t["duration"] for t in trials),
             "trials": [{k: t[k] for k in ("force", "held", "grasp_duration", "max_slip_mm",
                                           "final_slip_mm", "spread", "bias", "valid_steps")}
@@ -440,6 +463,9 @@ def dynamic_analysis(pairs: dict[str, list[dict]], imputed_above_clear: bool = T
     late_alarms = [sum(x) for x in zip(*(p["held_trials_with_alarm_after_warmup"]
                                          for p in out_pairs), strict=True)]  # fmt: skip
     late_leads = [x for p in out_pairs for x in p["lead_times_after_warmup"]]
+    fa_leads = [x for p in out_pairs for x in p["lead_times_fa10"]]
+    fa_alarms = [sum(x) for x in zip(*(p["held_trials_with_alarm_fa10"] for p in out_pairs),
+                                     strict=True)]  # fmt: skip
     return {
         "pairs": out_pairs,
         "least_hold_span": round(max(leasts) / min(leasts), 2) if leasts else None,
@@ -463,6 +489,11 @@ def dynamic_analysis(pairs: dict[str, list[dict]], imputed_above_clear: bool = T
         if late_leads
         else None,
         "held_trials_with_alarm_after_warmup": late_alarms if late_alarms else [0, 0],
+        # the rule calibrated to <= 10% false alarms per pair (lead_times: *_fa10)
+        "lead_share_0p5s_fa10": round(sum(x >= 0.5 for x in fa_leads) / len(fa_leads), 3)
+        if fa_leads
+        else None,
+        "held_trials_with_alarm_fa10": fa_alarms if fa_alarms else [0, 0],
     }
 
 
@@ -657,16 +688,20 @@ def slip_analysis(pairs: dict[str, list[dict]], contact: dict[str, list[dict]]) 
             lead = lead_times(trials, key)
             row[sig] = {k: lead[k] for k in ("threshold", "lead_times", "held_trials_with_alarm",
                                               "lead_times_after_warmup",
-                                              "held_trials_with_alarm_after_warmup")}  # fmt: skip
+                                              "held_trials_with_alarm_after_warmup",
+                                              "threshold_fa10", "lead_times_fa10",
+                                              "held_trials_with_alarm_fa10")}  # fmt: skip
         out.append(row)
     for sig in SLIP_SIGNALS:
-        for tag, key in (("", "lead_times"), ("_after_warmup", "lead_times_after_warmup")):
+        for tag, key in (("", "lead_times"), ("_after_warmup", "lead_times_after_warmup"),
+                         ("_fa10", "lead_times_fa10")):  # fmt: skip
             xs = [x for p in out for x in p[sig][key]]
             shares[f"lead_share_0p5s_{sig}{tag}"] = (
                 round(sum(x >= 0.5 for x in xs) / len(xs), 3) if xs else None
             )
         for tag, key in (("", "held_trials_with_alarm"),
-                         ("_after_warmup", "held_trials_with_alarm_after_warmup")):  # fmt: skip
+                         ("_after_warmup", "held_trials_with_alarm_after_warmup"),
+                         ("_fa10", "held_trials_with_alarm_fa10")):  # fmt: skip
             shares[f"false_alarms_{sig}{tag}"] = [sum(p[sig][key][k] for p in out) for k in (0, 1)]
     return {"pairs": out, **shares, "lost_trials": sum(len(p["energy"]["lead_times"]) for p in out),
             "same_physics": same}  # fmt: skip

@@ -426,13 +426,17 @@ def render_dynamic_comparison(data: Path, docs: Path | None = None) -> str:
             if sig == "runs" or not by_sig["runs"]:
                 continue
             fa, fl = v["held_trials_with_alarm"], v["held_trials_with_alarm_after_warmup"]
+            f10 = v.get("held_trials_with_alarm_fa10")
+            calibrated = (f"; with each run's threshold set so that at most 10% of its held "
+                          f"trials cross it (first 2 s left out): {_pct(v['lead_share_0p5s_fa10'])}"
+                          f" warned, alarms on {f10[0]} of {f10[1]}" if f10 else "")  # fmt: skip
             lines.append(
                 f"- Lead before a loss, {DYN_LABELS[m]}, {names[sig]} (each run's threshold: the "
                 f"99th percentile over its held trials): {v['lost_trials']} learned trials lost "
                 f"after >= 5 s in {by_sig['runs']} runs, warned >= 0.5 s ahead: "
                 f"{_pct(v['lead_share_0p5s'])} ({_pct(v['lead_share_0p5s_after_warmup'])} with "
                 f"the first 2 s left out); held trials with an alarm: {fa[0]} of {fa[1]} "
-                f"({fl[0]} of {fl[1]})."
+                f"({fl[0]} of {fl[1]}){calibrated}."
             )
     if docs is not None:
         lines += ["", "![dynamic tier, method comparison](dynamic_comparison.png)"]
@@ -843,6 +847,13 @@ def render_fixed_force_dynamic(data: Path, docs: Path) -> str:
                   f"{fixed_force.LEAD_WARMUP_S:g} s of every trial (threshold and alarm): share "
                   f"with a lead >= 0.5 s {res['lead_share_0p5s_after_warmup']:.0%}, false alarms "
                   f"on {late_alarm} of {held} held trials."]  # fmt: skip
+        if res.get("lead_share_0p5s_fa10") is not None:
+            fa10, held10 = res["held_trials_with_alarm_fa10"]
+            lines[-1] += (f" Calibrated to a false-alarm budget instead (per pair, the threshold "
+                          f"that at most 10% of its held trials cross, the first "
+                          f"{fixed_force.LEAD_WARMUP_S:g} s left out): share with a lead >= 0.5 s "
+                          f"{res['lead_share_0p5s_fa10']:.0%}, alarms on {fa10} of {held10} held "
+                          "trials.")  # fmt: skip
     if none_hold:
         lines += ["", f"No force up to 15 N held 25 s: {', '.join(none_hold)}."]
     lines += ["", "![dynamic tier, fixed force](fixed_force_dynamic.png)"]
@@ -865,15 +876,19 @@ def render_fixed_force_slip(data: Path) -> str:
              f"{r['lost_trials']} trials lost after >= 5 s; {same} of {n} trials lasted exactly as "
              "long as with the contact sensor (same physics).", "",
              "| signal | lost trials with a lead >= 0.5 s | held trials with an alarm | the same "
-             f"without the first {warmup} |", "|---|---|---|---|"]  # fmt: skip
+             f"without the first {warmup} | calibrated: <= 10% of held trials alarm |",
+             "|---|---|---|---|---|"]  # fmt: skip
     for sig, label in (
         ("energy", "energy residual (abs. e, from m~)"),
         ("dissipation", "dissipated work P^D"),
     ):
         fa, fa_late = r[f"false_alarms_{sig}"], r[f"false_alarms_{sig}_after_warmup"]
+        fa10 = r.get(f"false_alarms_{sig}_fa10")
+        cal = (f"{share(r[f'lead_share_0p5s_{sig}_fa10'])}, alarms on {fa10[0]} of {fa10[1]}"
+               if fa10 else "-")  # fmt: skip
         lines.append(f"| {label} | {share(r[f'lead_share_0p5s_{sig}'])} | {fa[0]} of {fa[1]} | "
                      f"{share(r[f'lead_share_0p5s_{sig}_after_warmup'])}, alarms on "
-                     f"{fa_late[0]} of {fa_late[1]} |")  # fmt: skip
+                     f"{fa_late[0]} of {fa_late[1]} | {cal} |")  # fmt: skip
     lines += ["", "| pair | lead times, energy (s) | lead times, P^D (s) |", "|---|---|---|"]
     for p in r["pairs"]:
         e = ", ".join(f"{x:g}" for x in p["energy"]["lead_times_after_warmup"]) or "-"

@@ -237,6 +237,11 @@ def test_lead_times_of_learned_losses_from_a_runs_checkpoint(tmp_path):
     assert slip["residual"]["lead_times"] == [pytest.approx(1.9)]
     assert slip["dissipation"]["lead_times"] == [pytest.approx(0.9)]
     assert slip["residual"]["lead_share_0p5s"] == 1.0
+    # calibrated to <= 10% false alarms: the threshold is the held trials' highest peak after
+    # the first 2 s, crossed by neither held trial; the spikes still lead by 1.9 s / 0.9 s
+    assert slip["residual"]["held_trials_with_alarm_fa10"] == [0, 2]
+    assert slip["residual"]["lead_times_fa10"] == [pytest.approx(1.9)]
+    assert slip["dissipation"]["lead_times_fa10"] == [pytest.approx(0.9)]
     assert leads["energy_tactile"]["runs"] == 0
 
 
