@@ -342,7 +342,9 @@ def _lead_shares(out: str) -> dict:
         r = json.load(fh)
     return {k: r[k] for k in ("lead_share_0p5s_energy", "lead_share_0p5s_dissipation",
                               "lead_share_0p5s_energy_after_warmup",
-                              "lead_share_0p5s_dissipation_after_warmup") if k in r}  # fmt: skip
+                              "lead_share_0p5s_dissipation_after_warmup",
+                              "lead_share_0p5s_energy_fa10",
+                              "lead_share_0p5s_dissipation_fa10") if k in r}  # fmt: skip
 
 
 def main(argv: list[str] | None = None) -> dict:
