@@ -71,13 +71,9 @@ def landscape(run_dir: str, states: int = 24, seed: int = 0) -> dict:
     total = energy + effort
     med_e, med_t = energy.median(0).values, total.median(0).values
     chosen = float(data.force[data.trial == last].median())
-    least = None
-    try:
-        import comparison
+    import comparison
 
-        least = comparison.least_holding_forces().get(run.cfg.task.name)
-    except Exception:  # a run outside the dynamic tier: no least holding force
-        least = None
+    least = comparison.least_holding_forces().get(run.cfg.task.name)  # None off the tier
 
     def at(f):
         return None if f is None else round(float(med_e[(grid - f).abs().argmin()]), 3)

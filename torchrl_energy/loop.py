@@ -216,12 +216,7 @@ class LearningRun:
         self.interaction = 0.0
         self.recorder = None
         # only now, with the config checked and the env built, is anything on disk touched
-        if not cfg.resume and (self.dir / "checkpoint.pt").exists():
-            # a new run under a used name: keep the old one beside it, never overwrite it
-            old = self.dir.with_name(f"{self.dir.name}.{time.strftime('%Y%m%d-%H%M%S')}")
-            self.dir.rename(old)
-            echo(f"moved the previous run {self.dir} to {old}")
-        self.dir.mkdir(parents=True, exist_ok=True)
+        claim_run_dir(self.dir, bool(cfg.resume), echo)
 
     # --- policies ---
     def _policy(self, trial: int):
@@ -470,6 +465,16 @@ METHOD_TRUTH = {
     "object_observed": ("object_position", "object_linear_velocity"),
     "interaction_observed": ("object_position",),
 }
+
+
+def claim_run_dir(run_dir: Path, resume: bool, echo=print) -> None:
+    """Create ``run_dir`` for a run; a new run under a used name (a checkpoint there, not a
+    resume) moves the old one aside to ``<name>.<timestamp>``, never overwriting it."""
+    if not resume and (run_dir / "checkpoint.pt").exists():
+        old = run_dir.with_name(f"{run_dir.name}.{time.strftime('%Y%m%d-%H%M%S')}")
+        run_dir.rename(old)
+        echo(f"moved the previous run {run_dir} to {old}")
+    run_dir.mkdir(parents=True, exist_ok=True)
 
 
 def save_checkpoint(state: dict, run_dir: Path) -> None:

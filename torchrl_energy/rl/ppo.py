@@ -48,7 +48,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_energy.config import TrainConfig
 from torchrl_energy.errors import CheckpointError
-from torchrl_energy.loop import load_checkpoint, save_checkpoint
+from torchrl_energy.loop import claim_run_dir, load_checkpoint, save_checkpoint
 from torchrl_energy.rl.control import (
     OBSERVATION_KEY,
     GraspForceControl,
@@ -198,11 +198,7 @@ class PPORun:
         self.iteration = 0
         self.frames = 0
         self.recorder = None
-        if not cfg.resume and (self.dir / "checkpoint.pt").exists():
-            old = self.dir.with_name(f"{self.dir.name}.{time.strftime('%Y%m%d-%H%M%S')}")
-            self.dir.rename(old)
-            echo(f"moved the previous run {self.dir} to {old}")
-        self.dir.mkdir(parents=True, exist_ok=True)
+        claim_run_dir(self.dir, bool(cfg.resume), echo)
 
     def _build_learner(self, obs_dim: int, init_action: float) -> None:
         """The actor, the critic, ClipPPOLoss, GAE, the optimiser and the minibatch buffer."""
