@@ -185,6 +185,52 @@ def test_the_loop_stops_after_k_successes_or_runs_the_whole_budget(tmp_path):
     assert [r["grasp_duration"] for r in full] == [2.0, 2.0, 2.0]
 
 
+def test_trial_chunk_divides_the_trial_up_to_ten_steps():
+    from torchrl_energy.loop import trial_chunk
+
+    assert [trial_chunk(n) for n in (250, 2500, 30, 27, 7, 13, 1)] == [10, 10, 10, 9, 7, 1, 1]
+
+
+@pytest.mark.parametrize("force, held", [(1.0, False), (12.0, True)])
+def test_a_trial_stops_stepping_at_its_end(tmp_path, monkeypatch, force, held):
+    """The collector collects a trial in small batches: a trial lost early stops within a batch
+    of the loss instead of simulating (and discarding) the rest of the trial's steps, and the
+    trial it keeps is the one a single batch of the whole trial collects."""
+    import torchrl_energy.loop as loop
+
+    base = TINY + ["method=fixed_force", f"method.fixed_force={force}", "task.duration=3.0",
+                   "loop.trials=1", "log.plots=false", f"out_dir={tmp_path}"]  # fmt: skip
+
+    def run(name, chunk):
+        monkeypatch.setattr(loop, "trial_chunk", chunk)
+        r = LearningRun(load_config(base + [f"run_name={name}"]), echo=lambda *a: None)
+        env, calls = r.env.base_env, {"step": 0, "reset": 0}
+        step, reset = env._step, env._reset
+
+        def counted(name, fn):
+            def wrapper(*args, **kwargs):
+                calls[name] += 1
+                return fn(*args, **kwargs)
+
+            return wrapper
+
+        monkeypatch.setattr(env, "_step", counted("step", step))
+        monkeypatch.setattr(env, "_reset", counted("reset", reset))
+        row = r.run_trial()
+        return {k: v for k, v in row.items() if k not in TIMING}, calls
+
+    chunk = loop.trial_chunk
+    whole, whole_calls = run("whole", lambda steps: steps)
+    chunked, calls = run("chunked", chunk)
+    assert chunked == whole and chunked["held"] is held
+    kept = round(chunked["duration"] / 0.1)
+    assert whole_calls["step"] == 30  # one batch of the whole trial steps all of it
+    if held:
+        assert kept == 30 and calls == {"step": 30, "reset": 2}
+    else:
+        assert kept < 10 and calls["step"] == 10  # stopped at the end of the loss's batch
+
+
 def test_a_lost_learned_trial_raises_the_force_floor_for_good(tmp_path):
     from tensordict import TensorDict
 

@@ -260,7 +260,8 @@ class LearningRun:
             # the collector re-wraps our TransformedEnv; unwrapping it is what we want
             warnings.filterwarnings("ignore", message="Nested TransformedEnvs")
             collector = Collector(
-                self.env, policy, frames_per_batch=steps, total_frames=-1, trajs_per_batch=1,
+                self.env, policy, frames_per_batch=trial_chunk(steps), total_frames=-1,
+                trajs_per_batch=1,
                 traj_format="cat", max_frames_per_traj=steps,
                 auto_register_policy_transforms=False,  # the policies need no InitTracker
             )  # fmt: skip
@@ -531,6 +532,20 @@ def _check_control_period(env: EnvBase, period: float, env_name: str) -> None:
             f"config field 'task.control_period': {period:g} s, but env {env_name!r} steps every "
             f"{float(actual):g} s (its control rate); set task.control_period={float(actual):g}"
         )
+
+
+def trial_chunk(steps: int, most: int = 10) -> int:
+    """Frames per collector batch for a trial of ``steps`` control steps: the largest divisor of
+    ``steps`` up to ``most``.
+
+    The collector yields a trial's trajectory only when a batch ends after its done step, and
+    goes on stepping (and auto-resetting) the env to fill the batch. With one batch of the
+    whole trial, a trial lost at step s also simulated ``steps - s`` more discarded steps,
+    resets included: a Feedback-Ctrl trial lost at once cost 57 s of wall for 0.1 s kept. Small
+    batches stop within ``most - 1`` steps of a loss; a divisor of ``steps`` makes a trial held
+    to the end end a batch, with nothing after it. The trajectory itself is the same step for
+    step (every random generator a trial uses is seeded at its start)."""
+    return max(d for d in range(1, min(most, steps) + 1) if steps % d == 0)
 
 
 def grasp_duration(traj: TensorDictBase, control_period: float) -> float:
