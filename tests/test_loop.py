@@ -185,50 +185,64 @@ def test_the_loop_stops_after_k_successes_or_runs_the_whole_budget(tmp_path):
     assert [r["grasp_duration"] for r in full] == [2.0, 2.0, 2.0]
 
 
-def test_trial_chunk_divides_the_trial_up_to_ten_steps():
-    from torchrl_energy.loop import trial_chunk
+def test_a_trial_is_one_episode_the_same_as_a_collectors(tmp_path, monkeypatch):
+    """A trial steps the env until its done flags and no further (no reset after them), and
+    keeps exactly the trajectory that torchrl's Collector collects in one batch of the whole
+    trial (the loop's earlier collection): a lost random trial, then a learned one."""
+    import warnings
 
-    assert [trial_chunk(n) for n in (250, 2500, 30, 27, 7, 13, 1)] == [10, 10, 10, 9, 7, 1, 1]
+    from torchrl.collectors import Collector
 
+    base = TINY + ["task.duration=3.0", "loop.trials=2", "loop.random_force_min=0.5",
+                   "loop.random_force_max=0.6", "log.plots=false",
+                   f"out_dir={tmp_path}"]  # fmt: skip
 
-@pytest.mark.parametrize("force, held", [(1.0, False), (12.0, True)])
-def test_a_trial_stops_stepping_at_its_end(tmp_path, monkeypatch, force, held):
-    """The collector collects a trial in small batches: a trial lost early stops within a batch
-    of the loss instead of simulating (and discarding) the rest of the trial's steps, and the
-    trial it keeps is the one a single batch of the whole trial collects."""
-    import torchrl_energy.loop as loop
+    def collector(run):
+        def collect(policy, steps):
+            with warnings.catch_warnings():
+                warnings.filterwarnings("ignore", message="Nested TransformedEnvs")
+                c = Collector(run.env, policy, frames_per_batch=steps, total_frames=-1,
+                              trajs_per_batch=1, traj_format="cat", max_frames_per_traj=steps,
+                              auto_register_policy_transforms=False)  # fmt: skip
+            try:
+                return next(iter(c))
+            finally:
+                c.shutdown()
 
-    base = TINY + ["method=fixed_force", f"method.fixed_force={force}", "task.duration=3.0",
-                   "loop.trials=1", "log.plots=false", f"out_dir={tmp_path}"]  # fmt: skip
+        return collect
 
-    def run(name, chunk):
-        monkeypatch.setattr(loop, "trial_chunk", chunk)
-        r = LearningRun(load_config(base + [f"run_name={name}"]), echo=lambda *a: None)
-        env, calls = r.env.base_env, {"step": 0, "reset": 0}
-        step, reset = env._step, env._reset
+    def trials(name, reference=False):
+        run = LearningRun(load_config(base + [f"run_name={name}"]), echo=lambda *a: None)
+        env, calls = run.env.base_env, {"step": 0, "reset": 0}
+        for what in calls:
+            fn = getattr(env, f"_{what}")
 
-        def counted(name, fn):
-            def wrapper(*args, **kwargs):
-                calls[name] += 1
-                return fn(*args, **kwargs)
+            def counted(*args, _fn=fn, _what=what, **kwargs):
+                calls[_what] += 1
+                return _fn(*args, **kwargs)
 
-            return wrapper
+            monkeypatch.setattr(env, f"_{what}", counted)
+        if reference:
+            monkeypatch.setattr(run, "collect", collector(run))
+        out = []
+        for _ in range(2):
+            before = dict(calls)
+            row = run.run_trial()
+            out.append(({k: v for k, v in row.items() if k not in TIMING},
+                        {k: calls[k] - before[k] for k in calls}))  # fmt: skip
+        return out
 
-        monkeypatch.setattr(env, "_step", counted("step", step))
-        monkeypatch.setattr(env, "_reset", counted("reset", reset))
-        row = r.run_trial()
-        return {k: v for k, v in row.items() if k not in TIMING}, calls
-
-    chunk = loop.trial_chunk
-    whole, whole_calls = run("whole", lambda steps: steps)
-    chunked, calls = run("chunked", chunk)
-    assert chunked == whole and chunked["held"] is held
-    kept = round(chunked["duration"] / 0.1)
-    assert whole_calls["step"] == 30  # one batch of the whole trial steps all of it
-    if held:
-        assert kept == 30 and calls == {"step": 30, "reset": 2}
-    else:
-        assert kept < 10 and calls["step"] == 10  # stopped at the end of the loss's batch
+    ours, theirs = trials("ours"), trials("collector", reference=True)
+    assert [r for r, _ in ours] == [r for r, _ in theirs]  # bit for bit, planner included
+    (lost, lost_calls), (learned, learned_calls) = ours
+    assert lost["policy"] == "random" and not lost["held"] and learned["policy"] == "learned"
+    assert (
+        lost_calls == {"step": round(lost["duration"] / 0.1), "reset": 1}
+        and lost_calls["step"] < 30
+    )
+    assert learned_calls == {"step": round(learned["duration"] / 0.1), "reset": 1}
+    # the Collector stepped the lost trial's whole batch, resetting the env after each loss
+    assert theirs[0][1]["step"] == 30 and theirs[0][1]["reset"] > 1
 
 
 def test_a_lost_learned_trial_raises_the_force_floor_for_good(tmp_path):

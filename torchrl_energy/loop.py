@@ -1,10 +1,10 @@
 """Iterative model-based RL for grasp force (the paper's online learning pipeline).
 
-A trial is one episode (up to the task's 25 s at 10 Hz), collected by a
-``torchrl.collectors.Collector`` with one trajectory per batch. The first ``loop.random_trials``
-explore with piecewise-constant random forces; afterwards the policy is the nominal motion plus
-pMPC on the learned model. After every trial the transitions join a ``TensorDictReplayBuffer``,
-the model is refit on all of them (hyperparameters by marginal likelihood, energy states
+A trial is one episode (up to the task's 25 s at 10 Hz), an ``env.rollout`` that ends at the
+env's done flags (``LearningRun.collect``). The first ``loop.random_trials`` explore with
+piecewise-constant random forces; afterwards the policy is the nominal motion plus pMPC on the
+learned model. After every trial the transitions join a ``TensorDictReplayBuffer``, the model
+is refit on all of them (hyperparameters by marginal likelihood, energy states
 clipped to their 1-99% quantiles), the planner's mass prior becomes the trial's final mass
 estimate, its starting force the mean force of the last trial that held, and a checkpoint is
 written. A learned trial that loses the object raises the planner's lower force bound for good
@@ -29,13 +29,11 @@ import math
 import os
 import statistics
 import time
-import warnings
 from pathlib import Path
 
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import TensorDictSequential
-from torchrl.collectors import Collector
 from torchrl.data import LazyTensorStorage, TensorDictReplayBuffer
 from torchrl.envs import Compose, EnvBase, TransformedEnv
 
@@ -256,19 +254,7 @@ class LearningRun:
         steps = int(round(cfg.task.duration / cfg.task.control_period))
         policy = self._policy(k)
         t0 = time.perf_counter()
-        with warnings.catch_warnings():
-            # the collector re-wraps our TransformedEnv; unwrapping it is what we want
-            warnings.filterwarnings("ignore", message="Nested TransformedEnvs")
-            collector = Collector(
-                self.env, policy, frames_per_batch=trial_chunk(steps), total_frames=-1,
-                trajs_per_batch=1,
-                traj_format="cat", max_frames_per_traj=steps,
-                auto_register_policy_transforms=False,  # the policies need no InitTracker
-            )  # fmt: skip
-        try:
-            traj = next(iter(collector))
-        finally:
-            collector.shutdown()
+        traj = self.collect(policy, steps)
         collect_s = time.perf_counter() - t0
         fit_stats = {}
         if self.learning:
@@ -301,6 +287,23 @@ class LearningRun:
             self.recorder.log_trial(traj, row, self.interaction - row["duration"])
         self.trial += 1
         return row
+
+    def collect(self, policy, steps: int) -> TensorDictBase:
+        """One episode of at most ``steps`` control steps under ``policy``, ended by the env's
+        own done flags: no step after them and no reset.
+
+        A torchrl ``Collector`` batch goes on stepping and resets the env at an episode's end
+        (on a real hand another grasp, on a replayed recording the next episode, in simulation
+        up to a whole discarded trial after an early loss). The policy is first called once on
+        a copy of the reset state, as the Collector does to learn its output keys: that call
+        draws from the planner's generator, and keeping it keeps every trial the same as the
+        Collector-collected trials of earlier versions (tested)."""
+        with torch.no_grad():
+            start = self.env.reset()
+            policy(start.copy())
+            return self.env.rollout(
+                steps, policy, auto_reset=False, tensordict=start, break_when_any_done=True
+            )
 
     def _raise_floor(self, traj: TensorDictBase) -> None:
         """A learned trial lost the object: its last second's mean force, plus the margin,
@@ -532,20 +535,6 @@ def _check_control_period(env: EnvBase, period: float, env_name: str) -> None:
             f"config field 'task.control_period': {period:g} s, but env {env_name!r} steps every "
             f"{float(actual):g} s (its control rate); set task.control_period={float(actual):g}"
         )
-
-
-def trial_chunk(steps: int, most: int = 10) -> int:
-    """Frames per collector batch for a trial of ``steps`` control steps: the largest divisor of
-    ``steps`` up to ``most``.
-
-    The collector yields a trial's trajectory only when a batch ends after its done step, and
-    goes on stepping (and auto-resetting) the env to fill the batch. With one batch of the
-    whole trial, a trial lost at step s also simulated ``steps - s`` more discarded steps,
-    resets included: a Feedback-Ctrl trial lost at once cost 57 s of wall for 0.1 s kept. Small
-    batches stop within ``most - 1`` steps of a loss; a divisor of ``steps`` makes a trial held
-    to the end end a batch, with nothing after it. The trajectory itself is the same step for
-    step (every random generator a trial uses is seeded at its start)."""
-    return max(d for d in range(1, min(most, steps) + 1) if steps % d == 0)
 
 
 def grasp_duration(traj: TensorDictBase, control_period: float) -> float:
