@@ -131,7 +131,7 @@ def collect(out: Path, data: Path) -> dict:
     runs = study.load_runs(str(out / "study"), seeds=1000)
     if runs:
         (data / "study_runs.json").write_text(json.dumps(
-            {"method": "energy_tactile",
+            {"method": "energy_tactile", "planner": study.planner_settings(str(out / "study")),
              "runs": {t: [_trim(r) for r in rs] for t, rs in runs.items()}}))  # fmt: skip
         found["study_runs"] = sum(len(r) for r in runs.values())
     comp = {}
@@ -200,6 +200,116 @@ def collect_dynamic_comparison(out: Path, data: Path) -> dict:
 # --- stage 3: render ---
 def _pct(x) -> str:
     return "-" if x is None else f"{x:.1%}"
+
+
+def _study_stats(runs: list[list[dict]]) -> dict:
+    """Per-seed figures of one pair's study runs: time to the first 25 s grasp, final mass error
+    and force, learned trials and those lost."""
+    lost = [comparison._learned_lost(rows, study.TARGET) for rows in runs]
+    return {
+        "time": [study.first_target(rows) for rows in runs],
+        "err": [rows[-1]["mass_rel_err"] for rows in runs if rows[-1]["mass_rel_err"] is not None],
+        "force": [rows[-1]["mean_force"] for rows in runs],
+        "learned": sum(n for n, _ in lost),
+        "lost": sum(k for _, k in lost),
+    }
+
+
+def _q(values: list[float], q: float) -> float:
+    import numpy as np
+
+    return float(np.percentile(values, q)) if values else math.nan
+
+
+def _planner_text(settings: dict | None) -> str:
+    if not settings:
+        return "planner not recorded"
+    return (f"{settings['method'].upper()} {settings['candidates']} x {settings['iterations']} "
+            f"(top {settings['elites']}), {settings['particles']} particles")  # fmt: skip
+
+
+def _subset_quantiles(runs: list[list[dict]], k: int, q: float) -> dict:
+    """The ``q`` quantile (and 1 - ``q``) of the statistics this section compares, over the
+    subsets of ``k`` of ``runs`` (all of them, or 20000 drawn with a fixed seed where there are
+    more): the spread a ``k``-seed study of the same code has."""
+    import itertools
+
+    import numpy as np
+
+    n = len(runs)
+    if math.comb(n, k) <= 20000:
+        subsets = list(itertools.combinations(range(n), k))
+    else:
+        g = np.random.default_rng(0)
+        subsets = [tuple(g.choice(n, k, replace=False)) for _ in range(20000)]
+    stats = [_study_stats([runs[i] for i in sub]) for sub in subsets]
+    med_t = [statistics.median(st["time"]) for st in stats]
+    med_e = [statistics.median(st["err"]) for st in stats if st["err"]]
+    reach = [sum(t < math.inf for t in st["time"]) / k for st in stats]
+    lost = [st["lost"] / max(st["learned"], 1) for st in stats]
+    pct = 100 * q
+    return {"time": float(np.percentile(med_t, pct)), "err": float(np.percentile(med_e, pct)),
+            "reached": float(np.percentile(reach, 100 - pct)),
+            "lost": float(np.percentile(lost, pct))}  # fmt: skip
+
+
+def render_study_before_after(data: Path) -> str:
+    """The study on this code beside the study on the code before the planner's budget and
+    rollout change (``study_runs_before.json``), per pair. A pair is worse beyond the earlier
+    study's seed spread where this code's median time to 25 s, median final mass error or share
+    of lost learned trials lies above what 95% of the earlier study's subsets of as many seeds
+    give, or its share of runs reaching 25 s below what 95% of them give."""
+    now = json.loads((data / "study_runs.json").read_text())
+    before = json.loads((data / "study_runs_before.json").read_text())
+    seeds_now = max(len(r) for r in now["runs"].values())
+    seeds_before = max(len(r) for r in before["runs"].values())
+
+    def fmt_t(x: float) -> str:
+        return "never" if math.isinf(x) else f"{x:.1f}"
+
+    lines = [f"This code ({_planner_text(now.get('planner'))}, {seeds_now} seeds per pair) beside "
+             f"the study before it ({_planner_text(before.get('planner'))}, {seeds_before} seeds "
+             f"per pair, and its first {seeds_now} seeds: the same seeds). Medians over seeds; "
+             "in brackets, the 5-95% range of the earlier study's median over its subsets of "
+             f"{seeds_now} seeds.", "",
+             "| pair | time to 25 s (s): before [range] / same seeds / now | final mass error: "
+             "before [range] / now | final force (N): before (IQR) / now | lost learned trials: "
+             "before / now | worse beyond the spread |",
+             "|---|---|---|---|---|---|"]  # fmt: skip
+    worse, pairs = [], 0
+    for task in study.TASKS:
+        if task not in now["runs"] or task not in before["runs"]:
+            continue
+        pairs += 1
+        runs_b = before["runs"][task]
+        b, n = _study_stats(runs_b), _study_stats(now["runs"][task])
+        k = len(now["runs"][task])
+        same = _study_stats(runs_b[:k])
+        hi, lo = _subset_quantiles(runs_b, k, 0.95), _subset_quantiles(runs_b, k, 0.05)
+        med_t = statistics.median(n["time"])
+        why = []
+        if med_t > hi["time"] + 1e-9:
+            why.append("time")
+        if n["err"] and statistics.median(n["err"]) > hi["err"] + 1e-12:
+            why.append("mass error")
+        if sum(t < math.inf for t in n["time"]) / k < hi["reached"] - 1e-12:
+            why.append("runs reaching 25 s")
+        if n["lost"] / max(n["learned"], 1) > hi["lost"] + 1e-12:
+            why.append("lost trials")
+        if why:
+            worse.append(task)
+        lines.append(
+            f"| {task} | {fmt_t(statistics.median(b['time']))} [{fmt_t(lo['time'])}-"
+            f"{fmt_t(hi['time'])}] / {fmt_t(statistics.median(same['time']))} / {fmt_t(med_t)} "
+            f"| {statistics.median(b['err']):.1%} [{lo['err']:.1%}-{hi['err']:.1%}] / "
+            f"{statistics.median(n['err']):.1%} | {statistics.median(b['force']):.2f} "
+            f"({_q(b['force'], 25):.2f}-{_q(b['force'], 75):.2f}) / "
+            f"{statistics.median(n['force']):.2f} | {b['lost']}/{b['learned']} / "
+            f"{n['lost']}/{n['learned']} | {', '.join(why) if why else 'no'} |"
+        )
+    lines += ["", f"- Pairs worse beyond the earlier study's seed spread: {len(worse)} of "
+              f"{pairs}" + (f" ({', '.join(worse)})." if worse else ".")]  # fmt: skip
+    return "\n".join(lines)
 
 
 def render_study(data: Path, docs: Path) -> str:
@@ -934,6 +1044,7 @@ def render(data: Path, results: Path) -> list[str]:
         "hardware": lambda: render_hardware(data),
         "slip_signal": lambda: render_slip_signal(data),
         "study": lambda: render_study(data, results.parent),
+        "study_before_after": lambda: render_study_before_after(data),
         "comparison": lambda: render_comparison(data),
         "fixed_force_dynamic": lambda: render_fixed_force_dynamic(data, results.parent),
         "fixed_force_creep": lambda: render_fixed_force_creep(data),
@@ -941,7 +1052,8 @@ def render(data: Path, results: Path) -> list[str]:
         "dynamic_comparison": lambda: render_dynamic_comparison(data, results.parent),
         "ablations": lambda: render_ablations(data),
     }
-    needs = {"study": "study_runs.json", "comparison": "comparison_runs.json",
+    needs = {"study": "study_runs.json", "study_before_after": "study_runs_before.json",
+             "comparison": "comparison_runs.json",
              "fixed_force_dynamic": "fixed_force_dynamic.json",
              "fixed_force_creep": "fixed_force_creep.json",
              "fixed_force_slip": "fixed_force_slip.json",

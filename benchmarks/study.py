@@ -18,6 +18,7 @@ last output line is one JSON object.
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import math
 import os
@@ -38,12 +39,27 @@ def load_runs(out: str, seeds: int, method: str = "energy_tactile") -> dict[str,
     for task in TASKS:
         for seed in range(seeds):
             path = os.path.join(out, f"{task}_{method}_seed{seed}", "metrics.jsonl")
-            if not os.path.exists(path):
-                continue
+            if not os.path.exists(os.path.join(os.path.dirname(path), "done")):
+                continue  # unfinished: its rows are not a whole run yet
             rows = [json.loads(line) for line in open(path) if line.strip()]
             if rows:
                 runs.setdefault(task, []).append(rows)
     return runs
+
+
+def planner_settings(out: str, method: str = "energy_tactile") -> dict | None:
+    """The planner settings the study's runs under ``out`` ran with (from their saved configs;
+    None if they differ or none is found)."""
+    import yaml
+
+    keys = ("method", "candidates", "elites", "iterations", "particles", "horizon")
+    found = set()
+    for task in TASKS:
+        for path in sorted(glob.glob(os.path.join(out, f"{task}_{method}_seed*", "config.yaml"))):
+            with open(path) as fh:
+                planner = (yaml.safe_load(fh) or {}).get("planner") or {}
+            found.add(tuple(planner.get(k) for k in keys))
+    return dict(zip(keys, found.pop(), strict=True)) if len(found) == 1 else None
 
 
 def first_target(rows: list[dict]) -> float:

@@ -570,7 +570,9 @@ def state_td(batch=()):
 def fixed_weights(model, monkeypatch):
     mean = model._posterior()["mean"]
     monkeypatch.setattr(
-        model, "sample_weights", lambda num, generator=None: mean.expand(num, *mean.shape)
+        model,
+        "sample_weights",
+        lambda num, generator=None, dtype=None: mean.expand(num, *mean.shape),
     )
 
 

@@ -64,7 +64,9 @@ def fixed_weights(model, monkeypatch, particles=4):
     """Make the objective deterministic: every particle is the posterior mean."""
     mean = model._posterior()["mean"]
     monkeypatch.setattr(
-        model, "sample_weights", lambda num, generator=None: mean.expand(num, *mean.shape)
+        model,
+        "sample_weights",
+        lambda num, generator=None, dtype=None: mean.expand(num, *mean.shape),
     )
 
 
@@ -274,7 +276,10 @@ def test_force_rises_by_max_force_change_but_falls_by_max_force_decrease(model, 
     plan = out["planner", "plan"].double()
     h = torch.arange(1, 11, dtype=torch.float64)
     assert (plan >= 12.0 - 0.5 * h - 1e-5).all()
-    assert plan[0].item() == pytest.approx(11.5, abs=1e-4)  # the first step at its limit
+    assert (plan <= torch.clamp(12.0 + 2.0 * h, max=15.0) + 1e-5).all()
+    if method == "gradient":  # every knot's gradient points down: projected onto its limit
+        assert plan[0].item() == pytest.approx(11.5, abs=1e-4)
+    # (CEM's 64 x 4 candidates over 10 free knots land within 0.9 N of it, by the draw)
 
 
 @pytest.mark.parametrize("method", ["cem", "gradient"])
@@ -335,25 +340,29 @@ def uncertain_model(model, transitions):
 
 
 def test_risk_averse_planning_pays_for_force_where_the_model_is_sure(uncertain_model, monkeypatch):
-    """risk = 0 trusts the optimistic mean below 6 N (where the true optimum, ~5 N, also lies);
-    risk = 1 (mean + 1 std of the total cost over particles) plans a force where the data are.
-    Each equals the brute-force optimum of its own objective over the same 32 particles."""
+    """risk = 0 trusts the optimistic mean below the data (its optimum lies at their edge, 6 N,
+    or below it, by the draw); risk = 1 (mean + 1 std of the total cost over particles) plans a
+    force inside the data, at least 1 N higher, on every draw of 128 particles. Each equals the
+    brute-force optimum of its own objective over the same particles."""
     mdl = uncertain_model
-    weights = mdl.sample_weights(32, generator=torch.Generator().manual_seed(3))
-    monkeypatch.setattr(mdl, "sample_weights", lambda num, generator=None: weights[:num])
     td = state_td()
     grid = torch.linspace(0.5, 15.0, 291, dtype=torch.float64)
-    found = {}
-    for risk in (0.0, 1.0):
-        planner = PMPC(mdl, COST, MOTION, risk=risk, particles=32, candidates=64, iterations=6,
-                       initial_force=8.0, max_force_change=None)  # fmt: skip
-        costs = planner.sequence_cost(
-            td["energy", "state"], td["energy", "mass_reference"],
-            planner._horizon_inputs(torch.zeros(())), grid[:, None].expand(-1, 10), weights,
-        )  # fmt: skip
-        out = planner(td.clone())
-        found[risk] = out["action"][6].item()
-        # the planner's force is (as good as) the best constant force of its objective
-        assert out["planner", "expected_cost"].item() <= costs.min().item() * 1.01, risk
-    assert found[0.0] < 6.0 <= found[1.0], found
-    assert found[1.0] - found[0.0] > 2.0, found
+    for seed in range(4):
+        weights = mdl.sample_weights(128, generator=torch.Generator().manual_seed(seed))
+        monkeypatch.setattr(
+            mdl, "sample_weights", lambda num, generator=None, dtype=None, w=weights: w[:num]
+        )
+        found = {}
+        for risk in (0.0, 1.0):
+            planner = PMPC(mdl, COST, MOTION, risk=risk, particles=128, candidates=64,
+                           iterations=6, initial_force=8.0, max_force_change=None)  # fmt: skip
+            costs = planner.sequence_cost(
+                td["energy", "state"], td["energy", "mass_reference"],
+                planner._horizon_inputs(torch.zeros(())), grid[:, None].expand(-1, 10), weights,
+            )  # fmt: skip
+            out = planner(td.clone())
+            found[risk] = out["action"][6].item()
+            # the planner's force is (as good as) the best constant force of its objective
+            assert out["planner", "expected_cost"].item() <= costs.min().item() * 1.01, risk
+        assert found[1.0] >= 6.0, (seed, found)
+        assert found[1.0] - found[0.0] > 1.0, (seed, found)

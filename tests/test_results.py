@@ -28,10 +28,14 @@ def row(k, t, duration, force, err=0.02, policy="learned"):
             "mean_force": force, "max_slip_mm": 1.0}  # fmt: skip
 
 
-def write_run(root: Path, task: str, method: str, seed: int, rows: list[dict]) -> None:
+def write_run(
+    root: Path, task: str, method: str, seed: int, rows: list[dict], done: bool = True
+) -> None:
     run = root / f"{task}_{method}_seed{seed}"
     run.mkdir(parents=True)
     (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    if done:  # the loop marks a finished run
+        (run / "done").write_text("")
 
 
 TEMPLATE = """# R
@@ -88,6 +92,8 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
             0,
             [row(k, 25.0 * (k + 1), 25.0, force) for k in range(3)],
         )
+    # a run still in progress is not a whole run: not collected
+    write_run(study_dir, "zlift_900g", "energy_tactile", 3, [row(0, 1.0, 1.0, 3.0)], done=False)
     data = tmp_path / "data"
     found = results.collect(out, data)
     assert found["study_runs"] == 3 and found["comparison_runs"] == 6
@@ -112,6 +118,46 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
     assert "energy_tactile 0 of 6; object_observed 3 of 6; interaction_observed 1 of 3." in text
     for png in ("study.png", "study_pairs.png", "study_forces.png"):
         assert (tmp_path / png).stat().st_size > 10_000
+
+
+def test_study_before_after_flags_pairs_worse_beyond_the_earlier_spread(tmp_path):
+    """Per pair, this code's study beside an earlier one: a pair is worse where its median time
+    to 25 s, median mass error or share of lost learned trials lies above what 95% of the
+    earlier study's subsets of as many seeds give (or its share of runs reaching 25 s below)."""
+    results = load("results")
+
+    def run(t_first: float, err: float, lost: bool = False) -> list[dict]:
+        rows = [row(0, 3.0, 3.0, 7.0, policy="random")]
+        rows += [row(1, t_first, 25.0, 8.0, err=err)]
+        rows += [row(2, t_first + 25.0, 10.0 if lost else 25.0, 8.0, err=err)]
+        return rows
+
+    before = {"zlift_900g": [run(28.0, 0.01), run(30.0, 0.02), run(32.0, 0.03), run(34.0, 0.04)],
+              "xzcircle_900g": [run(28.0, 0.01), run(30.0, 0.02), run(32.0, 0.03),
+                                run(34.0, 0.04)]}  # fmt: skip
+    now = {
+        "zlift_900g": [run(29.0, 0.02), run(31.0, 0.03)],  # inside the spread
+        "xzcircle_900g": [run(40.0, 0.02), run(42.0, 0.02, lost=True)],
+    }  # slower, loses one
+    planner = {"method": "cem", "candidates": 16, "elites": 4, "iterations": 2, "particles": 8,
+               "horizon": 10}  # fmt: skip
+    data = tmp_path / "data"
+    data.mkdir()
+    (data / "study_runs.json").write_text(json.dumps({"planner": planner, "runs": now}))
+    (data / "study_runs_before.json").write_text(json.dumps(
+        {"planner": {**planner, "candidates": 64, "elites": 8, "iterations": 4},
+         "runs": before}))  # fmt: skip
+    text = results.render_study_before_after(data)
+    assert "CEM 16 x 2 (top 4), 8 particles, 2 seeds per pair" in text
+    assert "CEM 64 x 4 (top 8), 8 particles, 4 seeds per pair" in text
+    # before: times 28/30/32/34, median 31.0; the medians of its 6 two-seed subsets are
+    # 29/30/31/31/32/33 (5-95%: 29.25-32.75), of the errors 1.5/2/2.5/2.5/3/3.5% (1.6-3.4%);
+    # seeds 0-1 alone: 29.0; now 30.0 and 2.5%, inside
+    assert "| zlift_900g | 31.0 [29.2-32.8] / 29.0 / 30.0 | 2.5% [1.6%-3.4%] / 2.5% |" in text
+    assert "| 0/8 / 0/4 | no |" in text
+    # now 41.0 > 32.75, and 1 of 4 learned trials lost where no subset lost any
+    assert "| 0/8 / 1/4 | time, lost trials |" in text
+    assert "worse beyond the earlier study's seed spread: 1 of 2 (xzcircle_900g)." in text
 
 
 def test_committed_results_match_the_committed_data(tmp_path):

@@ -378,10 +378,8 @@ class FourierGaussianModel(TensorDictModuleBase):
             )
             evals, evecs = torch.linalg.eigh(0.5 * (gram + gram.T))
             evals = evals.clamp_min(0.0)
-            eye = torch.eye(self.num_features, dtype=self.dtype).expand_as(self.chol)
             self._cache = {
                 "mean": mean,
-                "chol_inv_t": solve_triangular(self.chol, eye, upper=False).transpose(-1, -2),
                 "evecs": evecs,
                 "inv_eig": 1.0 / (evals[None, :] + self.lam[:, None]),  # [D, M]
             }
@@ -485,14 +483,31 @@ class FourierGaussianModel(TensorDictModuleBase):
         return torch.stack(means, -2), torch.stack(covs, -3)
 
     # --- particles ---
-    def sample_weights(self, num: int, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Posterior weight samples ``[num, D, M]`` (standardised units)."""
+    def sample_weights(
+        self,
+        num: int,
+        generator: torch.Generator | None = None,
+        dtype: torch.dtype | None = None,
+    ) -> torch.Tensor:
+        """Posterior weight samples ``[num, D, M]`` (standardised units), in ``dtype`` (default:
+        the model's; a planner's float32 draws 4x faster).
+
+        The outputs' posteriors share the eigenbasis Q of Phi^T Phi (A_a = Q (E + lambda_a) Q^T),
+        so w_a = mean_a + sigma_a Q (E + lambda_a)^-1/2 eps_a for all outputs and samples is one
+        M x M matrix product, not D triangular ones."""
         post = self._posterior()
-        eps = torch.randn(num, self.state_dim, self.num_features, generator=generator,
-                          dtype=self.dtype)  # fmt: skip
-        # w = mean + sigma L^-T eps  (A^-1 = L^-T L^-1)
-        dev = torch.einsum("dmn,pdn->pdm", post["chol_inv_t"], eps)
-        return post["mean"] + torch.exp(self.log_noise)[:, None] * dev
+        dtype = self.dtype if dtype is None else dtype
+        key = f"sample_{dtype}"
+        if key not in post:
+            scale = torch.exp(self.log_noise)[:, None] * torch.sqrt(post["inv_eig"])  # [D, M]
+            post[key] = tuple(
+                v.to(dtype).contiguous() for v in (post["evecs"], scale.T, post["mean"])
+            )
+        q, scale, mean = post[key]  # [M, M], [M, D], [D, M]
+        eps = torch.randn(self.num_features, self.state_dim, num, generator=generator,
+                          dtype=dtype)  # fmt: skip
+        dev = torch.mm(q, (eps * scale.unsqueeze(-1)).view(self.num_features, -1))
+        return mean + dev.view(self.num_features, self.state_dim, num).permute(2, 1, 0)
 
     def predict_with_weights(self, state, action, weights, noise: torch.Tensor | None = None):
         """Next state under weight samples: ``state``/``action`` ``[P, *, .]``, ``weights``

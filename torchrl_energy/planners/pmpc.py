@@ -196,6 +196,7 @@ class PMPC(TensorDictModuleBase):
         self.max_force_change = max_force_change
         self.max_force_decrease = max_force_decrease if max_force_decrease else max_force_change
         self.generator = torch.Generator().manual_seed(seed)
+        self._consts = None  # (the model's posterior cache, _constants' tensors)
         self.dtype = dtype
         self.cost_terms = cost_terms
         self.state_key, self.reference_key, self.time_key = state_key, reference_key, time_key
@@ -280,38 +281,66 @@ class PMPC(TensorDictModuleBase):
             return self.cost.terms(m_ref, self.model.state_dim)
         return self.cost_terms(m_ref)
 
-    def _prepare(self, x0, m_ref, velocity, weights) -> dict:
-        """Constants of a planning call's particle rollouts (folded standardisation)."""
+    def _constants(self) -> dict:
+        """The model's share of every planning call's particle rollouts, in the planner's dtype:
+        computed once per model state (the model's posterior cache is rebuilt by every ``fit``,
+        ``update`` and ``load_state_dict``, and these follow it).
+
+        Features as one sine: sin(a + pi/2) = cos(a), and a last feature sin(pi/2) = 1 whose
+        output weights are the mean delta (``_prepare``), so that a rollout step is two matrix
+        products, one in-place sine and a clamp. The standardisation of the inputs is folded
+        into the projection weights: ``wx`` (state) and ``wf`` (force) by the entries that change
+        along a rollout, ``wv`` and ``off`` (velocity and the offsets) for what is fixed per
+        call."""
+        post = self.model._posterior()
+        if self._consts is not None and self._consts[0] is post:
+            return self._consts[1]
         model, dtype = self.model, self.dtype
         dx = model.state_dim
         w = model.omega / torch.exp(model.log_lengthscale)  # [K, d]
         s_in, m_in = model.in_std, model.in_mean
-        scale = math.sqrt(2.0 / model.num_features)
-        c_mat, c_off = self._terms(m_ref.to(model.dtype))  # [*B, J, D], [*B, J]
-        ale = torch.exp(2 * model.log_noise) * model.out_std**2
-        # Features as one sine: sin(a + pi/2) = cos(a), and a last feature sin(pi/2) = 1 whose
-        # output weights are the mean delta, so that a rollout step is two matrix products, one
-        # in-place sine and a clamp (half the ops of cos, sin, concatenate, add).
         wx = (w[:, :dx] / s_in[:dx]).T  # [D, K]
-        zeros_d = torch.zeros(dx, 1, dtype=wx.dtype)
         wf = w[:, -1] / s_in[-1]  # [K]
-        proj_v = velocity.to(w.dtype) @ (w[:, dx:-1] / s_in[dx:-1]).T - (m_in / s_in) @ w.T
-        quarter = torch.full_like(proj_v[..., :1], 0.5 * math.pi)
-        out = (weights * (model.out_std[:, None] * scale)).transpose(-1, -2)  # [P, M, D]
-        bias = model.out_mean.expand(out.shape[0], 1, dx)
-        prep = {
-            "x0": x0,
-            "wx": torch.cat([wx, wx, zeros_d], -1),  # [D, M + 1]
+        wv = (w[:, dx:-1] / s_in[dx:-1]).T  # [6, K]
+        off = (m_in / s_in) @ w.T  # [K]
+        quarter = off.new_full((1,), 0.5 * math.pi)
+        consts = {
+            "wx": torch.cat([wx, wx, wx.new_zeros(dx, 1)], -1),  # [D, M + 1]
             "wf": torch.cat([wf, wf, wf.new_zeros(1)]),  # [M + 1]
-            "proj_v": torch.cat([proj_v + 0.5 * math.pi, proj_v, quarter], -1),  # [*B, H, M + 1]
-            "out": torch.cat([out, bias], -2),  # [P, M + 1, D]
-            "c": c_mat,
-            "b": c_off,
-            "ale_cost": ((c_mat**2) * ale).sum((-1, -2)),  # [*B]
+            "wv": torch.cat([wv, wv, wv.new_zeros(wv.shape[0], 1)], -1),  # [6, M + 1]
+            "off": torch.cat([quarter - off, -off, quarter]),  # [M + 1]
+            # standardised weight samples -> raw next-state deltas, and the mean delta
+            "scale": model.out_std * math.sqrt(2.0 / model.num_features),  # [D]
+            "bias": model.out_mean,  # [D]
+            "ale": torch.exp(2 * model.log_noise) * model.out_std**2,  # [D]
             "lo": model.state_min,
             "hi": model.state_max,
         }
-        return {k: v.to(dtype).contiguous() for k, v in prep.items()}
+        consts = {k: v.to(dtype).contiguous() for k, v in consts.items()}
+        self._consts = (post, consts)
+        return consts
+
+    def _prepare(self, x0, m_ref, velocity, weights) -> dict:
+        """Constants of a planning call's particle rollouts (folded standardisation, see
+        ``_constants``): ``weights`` [P, D, M] in the model's standardised units."""
+        c, dtype = self._constants(), self.dtype
+        p, dx = weights.shape[0], self.model.state_dim
+        c_mat, c_off = self._terms(m_ref.to(self.model.dtype))  # [*B, J, D], [*B, J]
+        c_mat, c_off = c_mat.to(dtype), c_off.to(dtype)
+        out = (weights.to(dtype) * c["scale"][:, None]).transpose(-1, -2)  # [P, M, D]
+        out = torch.cat([out, c["bias"].expand(p, 1, dx)], -2).contiguous()  # [P, M + 1, D]
+        return {
+            "x0": x0.to(dtype),
+            "wx": c["wx"],
+            "wf": c["wf"],
+            "proj_v": torch.matmul(velocity.to(dtype), c["wv"]).add_(c["off"]),  # [*B, H, M+1]
+            "out": out,
+            "c": c_mat,  # [*B, J, D]
+            "b": c_off.unsqueeze(-2),  # [*B, 1, J]: over candidates
+            "ale_cost": ((c_mat**2) * c["ale"]).sum((-1, -2)),  # [*B]
+            "lo": c["lo"],
+            "hi": c["hi"],
+        }
 
     def _rollout_start(self, prep: dict, forces: torch.Tensor):
         """What both particle rollouts start from: the candidates' leading shape [*B, C], every
@@ -320,43 +349,52 @@ class PMPC(TensorDictModuleBase):
         forces = forces.to(prep["x0"].dtype)
         lead = forces.shape[:-1]  # [*B, C]
         n, dim = math.prod(lead), prep["x0"].shape[-1]
-        phase = prep["proj_v"].unsqueeze(-3) + forces.unsqueeze(-1) * prep["wf"]
-        phase = phase.reshape(n, self.horizon, -1).transpose(0, 1).contiguous()
+        # [H, *B, C, M + 1] in one op: the velocity's phases plus the force's
+        phase = torch.addcmul(
+            prep["proj_v"].movedim(-2, 0).unsqueeze(-2),
+            forces.movedim(-1, 0).unsqueeze(-1),
+            prep["wf"],
+        ).reshape(self.horizon, n, -1)
         return lead, phase, prep["x0"].unsqueeze(-2).expand(*lead, dim).reshape(n, dim)
+
+    def _cost_of_states(self, prep: dict, xs: list, lead) -> torch.Tensor:
+        """Summed expected cost over the horizon per particle: [P, *B, C]."""
+        states = torch.stack(xs)  # [H, P, N, D]
+        states = states.reshape(*states.shape[:2], *lead, states.shape[-1])  # [H, P, *B, C, D]
+        e = torch.matmul(states, prep["c"].transpose(-1, -2)).sub_(prep["b"])  # [.., J]
+        total = e.square_().sum((0, -1))
+        total = total.add_(self.horizon * prep["ale_cost"].unsqueeze(-1))
+        return total.div_(self.cost.energy_scale**2)
 
     def _particle_cost(self, prep: dict, forces: torch.Tensor) -> torch.Tensor:
         """Mean (+ risk x std) over particles of the summed expected cost: [*B, C].
 
-        The loop over the horizon is what a planning call spends its time in, so it is written as
-        few large ops: the candidates of every batch element in one row dimension N, the inputs'
-        share of every step's phases computed once per call, the features as one in-place sine
-        (with the mean delta as a constant feature, see ``_prepare``), one fused multiply-add for
-        the next state, the first step's features shared by all particles, and the cost of all H
-        imagined states after the loop."""
+        The loop over the horizon is what a planning call spends its time in, so a step is four
+        ops: the features' phases as one fused multiply-add onto the inputs' share computed once
+        per call (``_rollout_start``), one in-place sine (``_constants``), one fused multiply-add
+        for the next state and a clamp. The first step's features are shared by all particles,
+        and the cost of all H imagined states is computed after the loop."""
         out = prep["out"]  # [P, M + 1, D]
         p, dim = out.shape[0], out.shape[-1]
-        lead, phase, x = self._rollout_start(prep, forces)
-        n = x.shape[0]
-        wx = prep["wx"]  # [D, M + 1]
-        lo, hi = prep["lo"], prep["hi"]
+        lead, phase, x0 = self._rollout_start(prep, forces)
+        n, width = x0.shape[0], phase.shape[-1]
+        wx, lo, hi = prep["wx"], prep["lo"], prep["hi"]
         grad = torch.is_grad_enabled()  # the sine's backward needs its input kept
-        xs = []
-        for h in range(self.horizon):
-            # the first step starts every particle from the same state: its features are
-            # computed once for all particles ([N, M + 1]), broadcast in the product below
-            proj = torch.matmul(x, wx).add_(phase[h])  # [P, N, M + 1] ([N, M + 1] at h = 0)
+        wx_p = wx.expand(p, *wx.shape)  # for the batched products (a view)
+        # the first step starts every particle from the same state: its features are computed
+        # once for all particles ([N, M + 1]), broadcast in the product
+        proj = torch.addmm(phase[0], x0, wx)
+        feat = proj.sin() if grad else proj.sin_()
+        x = torch.baddbmm(x0.expand(p, n, dim), feat.expand(p, n, width), out).clamp_(lo, hi)
+        xs = [x]
+        for h in range(1, self.horizon):
+            proj = torch.baddbmm(phase[h], x, wx_p)  # [P, N, M + 1]
             feat = proj.sin() if grad else proj.sin_()  # [cos, sin, 1] of the projections
-            if h == 0:
-                x, feat = x.expand(p, n, dim), feat.expand(p, *feat.shape)
             # imagined states stay inside the range seen in the data: a delta model chained over
             # the horizon otherwise drifts where it has no data and its costs are meaningless
             x = torch.baddbmm(x, feat, out).clamp_(lo, hi)
             xs.append(x)
-        states = torch.stack(xs).reshape(self.horizon, p, *lead, dim)  # [H, P, *B, C, D]
-        e = torch.matmul(states, prep["c"].transpose(-1, -2)) - prep["b"].unsqueeze(-2)
-        # e: [H, P, *B, C, J]
-        total = e.square().sum((0, -1))
-        total = (total + self.horizon * prep["ale_cost"].unsqueeze(-1)) / self.cost.energy_scale**2
+        total = self._cost_of_states(prep, xs, lead)  # [P, *B, C]
         if self.risk and p > 1:
             return total.mean(0) + self.risk * total.std(0)
         return total.mean(0)
@@ -402,51 +440,49 @@ class PMPC(TensorDictModuleBase):
 
         The decision has K (default 1) knots, so carrying K tangents of the imagined states
         along the rollout costs about one more rollout, with none of autograd's graph: the
-        derivative of the features is the other half of the same sine (d sin(a + pi/2) =
-        -sin a, d sin a = cos a: no further transcendental), and the clamp passes a derivative
-        only where the state lies inside the data's range. Equal to autograd's gradient to
-        round-off (tested); without the risk term only (its std over particles is not here)."""
+        derivative of the features sin(proj) is cos(proj) times the tangent of the phases, and
+        the clamp passes a derivative only where the state lies inside the data's range. Equal
+        to autograd's gradient to round-off (tested); without the risk term only (its std over
+        particles is not here)."""
         out = prep["out"]  # [P, M + 1, D]
         p, dim = out.shape[0], out.shape[-1]
         interp = self.interp.to(prep["x0"].dtype)  # [K, H]
         kn = interp.shape[0]
-        lead, phase, x = self._rollout_start(prep, forces)
-        n = x.shape[0]
-        half = (prep["wx"].shape[-1] - 1) // 2
-        wx, wf = prep["wx"], prep["wf"]
-        lo, hi = prep["lo"], prep["hi"]
-        dx = None  # d x / d knots: [K, P, N, D]; zero at the start
-        xs, dxs = [], []
-        for h in range(self.horizon):
-            proj = torch.matmul(x, wx).add_(phase[h])
-            dproj = interp[:, h].reshape(kn, *([1] * proj.dim())) * wf  # [K, 1.., M + 1]
-            if dx is not None:
-                dproj = torch.matmul(dx, wx) + dproj
+        lead, phase, x0 = self._rollout_start(prep, forces)
+        n, width = x0.shape[0], phase.shape[-1]
+        wx, lo, hi = prep["wx"], prep["lo"], prep["hi"]
+        # the force's share of each step's phase tangent: [H, K, 1, 1, M + 1]
+        dphase = (interp.T[:, :, None] * prep["wf"]).reshape(self.horizon, kn, 1, 1, width)
+        wx_p = wx.expand(p, *wx.shape)
+        # first step, shared by the particles (see ``_particle_cost``)
+        proj = torch.addmm(phase[0], x0, wx)  # [N, M + 1]
+        dfeat = torch.cos(proj) * dphase[0, :, 0]  # [K, N, M + 1]
+        feat = proj.sin_()
+        nxt = torch.baddbmm(x0.expand(p, n, dim), feat.expand(p, n, width), out)
+        dx = torch.matmul(dfeat.unsqueeze(1), out)  # [K, P, N, D]
+        x = nxt.clamp(lo, hi)
+        dx.mul_(x == nxt)
+        xs, dxs = [x], [dx]
+        for h in range(1, self.horizon):
+            proj = torch.baddbmm(phase[h], x, wx_p)  # [P, N, M + 1]
+            dproj = torch.matmul(dx, wx).add_(dphase[h])  # [K, P, N, M + 1]
+            dfeat = dproj.mul_(torch.cos(proj))
             feat = proj.sin_()
-            # derivative of sin(proj): [-sin a, cos a, 0] from the features [cos a, sin a, 1]
-            sin_a, cos_a = feat[..., half : 2 * half], feat[..., :half]
-            slope = torch.cat([-sin_a, cos_a, torch.zeros_like(feat[..., -1:])], -1)
-            dfeat = slope * dproj  # [K, (P,) N, M + 1]
-            if h == 0:
-                x, feat = x.expand(p, n, dim), feat.expand(p, *feat.shape)
-                dfeat = dfeat.unsqueeze(1).expand(kn, p, *dfeat.shape[1:])
             nxt = torch.baddbmm(x, feat, out)
-            step = torch.matmul(dfeat, out)  # [K, P, N, D]
-            dx = step if dx is None else dx + step
-            dx = dx * ((nxt >= lo) & (nxt <= hi))
-            x = nxt.clamp_(lo, hi)
+            dx = torch.matmul(dfeat, out).add_(dx)  # [K, P, N, D]
+            x = nxt.clamp(lo, hi)
+            dx.mul_(x == nxt)
             xs.append(x)
             dxs.append(dx)
         states = torch.stack(xs).reshape(self.horizon, p, *lead, dim)  # [H, P, *B, C, D]
         dstates = torch.stack(dxs, 1).reshape(kn, self.horizon, p, *lead, dim)
         ct = prep["c"].transpose(-1, -2)  # [*B, D, J]
-        e = torch.matmul(states, ct) - prep["b"].unsqueeze(-2)  # [H, P, *B, C, J]
+        e = torch.matmul(states, ct).sub_(prep["b"])  # [H, P, *B, C, J]
         de = torch.matmul(dstates, ct)  # [K, H, P, *B, C, J]
         s2 = self.cost.energy_scale**2
-        total = e.square().sum((0, -1))
-        total = (total + self.horizon * prep["ale_cost"].unsqueeze(-1)) / s2
+        total = e.square().sum((0, -1)).add_(self.horizon * prep["ale_cost"].unsqueeze(-1))
         grad = 2 * (e * de).sum((1, -1)) / s2  # [K, P, *B, C]
-        return total.mean(0), grad.mean(1).movedim(0, -1)
+        return total.div_(s2).mean(0), grad.mean(1).movedim(0, -1)
 
     def _evaluate_with_grad(self, knots: torch.Tensor, ctx: dict):
         """Cost [*B, C] and its gradient by the knots [*B, C, K] (forward mode)."""
@@ -502,7 +538,9 @@ class PMPC(TensorDictModuleBase):
         velocity = self._horizon_inputs(t)
         weights = None
         if self.uncertainty == "particles":
-            weights = self.model.sample_weights(self.particles, generator=self.generator)
+            weights = self.model.sample_weights(
+                self.particles, generator=self.generator, dtype=self.dtype
+            )
         ctx = {"x0": x0, "m_ref": m_ref, "velocity": velocity}
         if weights is not None:
             ctx["prep"] = self._prepare(x0, m_ref, velocity, weights)
