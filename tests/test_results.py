@@ -29,7 +29,7 @@ def row(k, t, duration, force, err=0.02, policy="learned"):
 
 
 def write_run(
-    root: Path, task: str, method: str, seed: int, rows: list[dict], done: bool = True
+    root: Path, task: str, method: str, seed: int, rows: list[dict], done: bool = False
 ) -> None:
     run = root / f"{task}_{method}_seed{seed}"
     run.mkdir(parents=True)
@@ -58,6 +58,7 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
         "energy_tactile",
         0,
         [row(0, 3.0, 3.0, 7.0, policy="random"), row(1, 28.0, 25.0, 9.0)],
+        done=True,
     )
     write_run(
         study_dir,
@@ -65,6 +66,7 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
         "energy_tactile",
         1,
         [row(0, 5.0, 5.0, 6.0, policy="random"), row(1, 30.0, 25.0, 11.0, err=0.04)],
+        done=True,
     )
     write_run(
         study_dir,
@@ -72,6 +74,7 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
         "energy_tactile",
         2,
         [row(0, 2.0, 2.0, 5.0, policy="random"), row(1, 4.0, 2.0, 4.0, err=0.06)],
+        done=True,
     )
     for method, durations in {"energy_tactile": [25.0, 25.0, 25.0],
                               "interaction_observed": [20.0, 25.0, 25.0],
@@ -83,6 +86,7 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
             method,
             0,
             [row(k, 25.0 * (k + 1), d, 8.0) for k, d in enumerate(durations)],
+            done=True,
         )
     for method, force in (("energy_tactile", 5.0), ("object_observed", 14.0)):  # both hold
         write_run(
@@ -91,6 +95,7 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
             method,
             0,
             [row(k, 25.0 * (k + 1), 25.0, force) for k in range(3)],
+            done=True,
         )
     # a run still in progress is not a whole run: not collected
     write_run(study_dir, "zlift_900g", "energy_tactile", 3, [row(0, 1.0, 1.0, 3.0)], done=False)
