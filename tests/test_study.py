@@ -17,10 +17,12 @@ def load_study():
     return module
 
 
-def write_run(root: Path, task: str, seed: int, rows: list[dict]) -> None:
+def write_run(root: Path, task: str, seed: int, rows: list[dict], done: bool = True) -> None:
     run = root / f"{task}_energy_tactile_seed{seed}"
     run.mkdir(parents=True)
     (run / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    if done:  # the loop marks a finished run
+        (run / "done").write_text("")
 
 
 def row(t, duration, err, force):
@@ -38,6 +40,8 @@ def test_table_matches_the_fixture_runs(tmp_path):
     write_run(tmp_path, "zlift_900g", 1, [row(5.0, 5.0, 0.5, 6.0), row(30.0, 25.0, 0.04, 8.0)])
     write_run(tmp_path, "zlift_900g", 2, [row(2.0, 2.0, 0.1, 5.0), row(4.0, 2.0, 0.06, 4.0)])
     write_run(tmp_path, "yrotate_100g", 0, [row(1.0, 1.0, None, 2.0)])
+    # a run still in progress is not counted
+    write_run(tmp_path, "yrotate_100g", 1, [row(1.0, 25.0, 0.01, 3.0)], done=False)
     pairs = {p["task"]: p for p in study.summarize_runs(str(tmp_path), seeds=3)}
     assert set(pairs) == {"zlift_900g", "yrotate_100g"}
     z = pairs["zlift_900g"]
