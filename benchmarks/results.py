@@ -228,10 +228,10 @@ def _planner_text(settings: dict | None) -> str:
             f"(top {settings['elites']}), {settings['particles']} particles")  # fmt: skip
 
 
-def _subset_quantiles(runs: list[list[dict]], k: int, q: float) -> dict:
-    """The ``q`` quantile (and 1 - ``q``) of the statistics this section compares, over the
-    subsets of ``k`` of ``runs`` (all of them, or 20000 drawn with a fixed seed where there are
-    more): the spread a ``k``-seed study of the same code has."""
+def _subset_spread(runs: list[list[dict]], k: int, q: float = 0.95) -> dict:
+    """The 1 - ``q`` (``"lo"``) and ``q`` (``"hi"``) quantiles of the statistics this section
+    compares, over the subsets of ``k`` of ``runs`` (all of them, or 20000 drawn with a fixed
+    seed where there are more): the spread a ``k``-seed study of the same code has."""
     import itertools
 
     import numpy as np
@@ -242,15 +242,24 @@ def _subset_quantiles(runs: list[list[dict]], k: int, q: float) -> dict:
     else:
         g = np.random.default_rng(0)
         subsets = [tuple(g.choice(n, k, replace=False)) for _ in range(20000)]
-    stats = [_study_stats([runs[i] for i in sub]) for sub in subsets]
-    med_t = [statistics.median(st["time"]) for st in stats]
-    med_e = [statistics.median(st["err"]) for st in stats if st["err"]]
-    reach = [sum(t < math.inf for t in st["time"]) / k for st in stats]
-    lost = [st["lost"] / max(st["learned"], 1) for st in stats]
-    pct = 100 * q
-    return {"time": float(np.percentile(med_t, pct)), "err": float(np.percentile(med_e, pct)),
-            "reached": float(np.percentile(reach, 100 - pct)),
-            "lost": float(np.percentile(lost, pct))}  # fmt: skip
+    per_run = [_study_stats([rows]) for rows in runs]  # each run's figures, once
+    med_t, med_e, reach, lost = [], [], [], []
+    for sub in subsets:
+        times = [per_run[i]["time"][0] for i in sub]
+        errs = [e for i in sub for e in per_run[i]["err"]]
+        med_t.append(statistics.median(times))
+        if errs:
+            med_e.append(statistics.median(errs))
+        reach.append(sum(t < math.inf for t in times) / k)
+        learned = sum(per_run[i]["learned"] for i in sub)
+        lost.append(sum(per_run[i]["lost"] for i in sub) / max(learned, 1))
+    out = {}
+    for side, pct in (("lo", 100 * (1 - q)), ("hi", 100 * q)):
+        out[side] = {"time": float(np.percentile(med_t, pct)),
+                     "err": float(np.percentile(med_e, pct)),
+                     "reached": float(np.percentile(reach, 100 - pct)),
+                     "lost": float(np.percentile(lost, pct))}  # fmt: skip
+    return out
 
 
 def render_study_before_after(data: Path) -> str:
@@ -285,7 +294,8 @@ def render_study_before_after(data: Path) -> str:
         b, n = _study_stats(runs_b), _study_stats(now["runs"][task])
         k = len(now["runs"][task])
         same = _study_stats(runs_b[:k])
-        hi, lo = _subset_quantiles(runs_b, k, 0.95), _subset_quantiles(runs_b, k, 0.05)
+        spread = _subset_spread(runs_b, k)
+        hi, lo = spread["hi"], spread["lo"]
         med_t = statistics.median(n["time"])
         why = []
         if med_t > hi["time"] + 1e-9:
