@@ -168,21 +168,26 @@ def collect_ablations(out: Path, data: Path) -> dict:
                                  for r in m.values())}  # fmt: skip
 
 
-def collect_dynamic_comparison(out: Path, data: Path) -> dict:
+def collect_dynamic_comparison(out: Path, data: Path, whole_seeds: bool = True) -> dict:
     """The dynamic tier's comparison runs -> ``docs/data/dynamic_comparison_runs.json`` (the layout
-    of ``comparison_runs.json``, plus the sweep's plan: what a partial sweep still lacks)."""
+    of ``comparison_runs.json``, plus the sweep's plan: what a partial sweep still lacks).
+
+    ``whole_seeds``: only seeds whose every (task, method) run has finished, so that a seed
+    part-way through the sweep does not weigh its finished pairs alone."""
     src = out / "dynamic_comparison"
     if not src.is_dir():
         return {}
     methods = comparison.DYN_METHODS.split(",")
     seeds = comparison.DYN_SEEDS.split(",")
-    runs = comparison.load_tier_runs(str(src), comparison.DYN_TASKS, methods, seeds)
+    whole = [s for s in seeds if not whole_seeds
+             or not comparison.pending(str(src), comparison.DYN_TASKS, methods, s)]  # fmt: skip
+    runs = comparison.load_tier_runs(str(src), comparison.DYN_TASKS, methods, whole)
     if not runs:
         return {}
     trimmed = {m: {t: [_trim(r) for r in rs] for t, rs in by.items()} for m, by in runs.items()}
     plan = {"tasks": list(comparison.DYN_TASKS), "methods": methods, "seeds": seeds,
             "trials": 10, "command": "python benchmarks/comparison.py --tier dynamic"}  # fmt: skip
-    leads = comparison.dynamic_leads(str(src), comparison.DYN_TASKS, seeds)  # from checkpoints
+    leads = comparison.dynamic_leads(str(src), comparison.DYN_TASKS, whole)  # from checkpoints
     (data / "dynamic_comparison_runs.json").write_text(
         json.dumps(
             {

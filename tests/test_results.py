@@ -224,7 +224,11 @@ def test_dynamic_comparison_summary_and_table(tmp_path):
     assert summ["separated"] == ["dyn_zlift_900g"]  # 4 mm >= 2 x 1 mm; xz-circle ties
     data = tmp_path / "data"
     data.mkdir()
-    assert results.collect_dynamic_comparison(out, data) == {"dynamic_comparison_runs": 15}
+    # no seed has all 17 x 7 runs here: whole seeds only (the default) collects nothing
+    assert results.collect_dynamic_comparison(out, data) == {}
+    assert results.collect_dynamic_comparison(out, data, whole_seeds=False) == {
+        "dynamic_comparison_runs": 15
+    }
     doc = tmp_path / "RESULTS.md"
     doc.write_text("<!-- BEGIN generated:dynamic_comparison -->\n"
                    "<!-- END generated:dynamic_comparison -->\n")  # fmt: skip
