@@ -70,11 +70,16 @@ def test_y_rotate_moves_the_centroid_on_an_arc_about_the_pivot():
     torch.testing.assert_close(lever.norm(dim=-1), torch.full((200,), radius, dtype=torch.float64))
 
 
-def test_command_is_velocity_then_angular_velocity():
-    mo = NominalMotion("y_rotate")
-    t = torch.tensor([1.3, 2.1], dtype=torch.float64)
+@pytest.mark.parametrize("kind", [*MOTIONS, "mixed"])
+def test_command_is_velocity_then_angular_velocity(kind):
+    """``command``'s velocity-only arithmetic is ``state``'s, bit for bit (in and after the ramp,
+    at any batch shape)."""
+    mo = NominalMotion(kind)
+    t = torch.linspace(0.0, 12.0, 241, dtype=torch.float64).reshape(-1, 1, 1)
     st = mo.state(t)
-    torch.testing.assert_close(mo.command(t), torch.cat([st.velocity, st.angular_velocity], -1))
+    u = mo.command(t)
+    assert u.shape == (241, 1, 1, 6)
+    assert torch.equal(u, torch.cat([st.velocity, st.angular_velocity], -1))
 
 
 @pytest.mark.parametrize(

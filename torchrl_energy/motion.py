@@ -313,8 +313,13 @@ class NominalMotion:
 
     def command(self, t: torch.Tensor) -> torch.Tensor:
         """u[..., :6] = [v_C, omega_C] at times ``t`` (pass the end of each control period)."""
-        st = self.state(t)
-        return torch.cat([st.velocity, st.angular_velocity], -1)
+        if self.kind == "mixed":
+            st = self.state(t)
+            return torch.cat([st.velocity, st.angular_velocity], -1)
+        # the velocities alone (a planner asks for them every step): the same arithmetic as
+        # ``state``'s, without the positions and accelerations
+        phi, dphi, _ = self.phase(t)
+        return _velocity_command(self.kind, self.amplitude, phi, dphi, self.pivot)
 
     def peak_acceleration(self, samples: int = 2000) -> float:
         """Largest |C''(t)| over one steady-state period (``mixed``: over its whole schedule, at
@@ -338,6 +343,23 @@ def _ramp_phase(
         w * (3 * u**2 - 2 * u**3),
         w * (6 * u - 6 * u**2) / tr,
     )
+
+
+def _velocity_command(kind: str, a: float, phi, dphi, pivot) -> torch.Tensor:
+    """[v_C, omega_C] ``[..., 6]`` of one periodic kind: ``_kinematics``' velocity rows."""
+    s, c = torch.sin(phi), torch.cos(phi)
+    zero = torch.zeros_like(phi)
+    if kind == "z_lift":
+        return torch.stack([zero, zero, a * s * dphi, zero, zero, zero], -1)
+    if kind == "xz_circle":
+        return torch.stack([a * c * dphi, zero, a * s * dphi, zero, zero, zero], -1)
+    theta, dtheta = a * s, a * c * dphi  # y_rotate (see ``_kinematics``)
+    px, _, pz = pivot
+    r0x, r0z = -px, -pz
+    ct, st = torch.cos(theta), torch.sin(theta)
+    rx = ct * r0x + st * r0z
+    rz = -st * r0x + ct * r0z
+    return torch.stack([dtheta * rz, zero, -dtheta * rx, zero, dtheta, zero], -1)
 
 
 def _kinematics(kind: str, a, phi, dphi, ddphi, pivot) -> MotionState:

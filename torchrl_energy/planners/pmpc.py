@@ -185,6 +185,8 @@ class PMPC(TensorDictModuleBase):
         interp, index = _interpolation(self.knots, self.horizon)
         self.register_buffer("interp", interp)  # [K, H]
         self.knot_index = index  # horizon steps at the knots
+        # how the knots' bounds are read from the horizon's: a view for one knot
+        self._knot_sel = slice(0, 1) if self.knots == 1 else torch.tensor(index)
         self.gradient_steps, self.learning_rate, self.risk = gradient_steps, learning_rate, risk
         self.initial_force = 0.5 * (f_min + f_max) if initial_force is None else initial_force
         self.initial_force = min(max(self.initial_force, self.f_min), self.f_max)
@@ -327,8 +329,10 @@ class PMPC(TensorDictModuleBase):
         p, dx = weights.shape[0], self.model.state_dim
         c_mat, c_off = self._terms(m_ref.to(self.model.dtype))  # [*B, J, D], [*B, J]
         c_mat, c_off = c_mat.to(dtype), c_off.to(dtype)
-        out = (weights.to(dtype) * c["scale"][:, None]).transpose(-1, -2)  # [P, M, D]
-        out = torch.cat([out, c["bias"].expand(p, 1, dx)], -2).contiguous()  # [P, M + 1, D]
+        m = weights.shape[-1]
+        out = weights.new_empty(p, m + 1, dx, dtype=dtype)  # [P, M + 1, D]
+        torch.mul(weights.to(dtype).transpose(-1, -2), c["scale"], out=out[:, :m])
+        out[:, m] = c["bias"]
         return {
             "x0": x0.to(dtype),
             "wx": c["wx"],
@@ -412,7 +416,7 @@ class PMPC(TensorDictModuleBase):
         lo, hi = ctx["knot_lo"], ctx["knot_hi"]
         best_cost = torch.full(mean.shape[:-1], float("inf"), dtype=mean.dtype)
         best = mean.clone()
-        for _ in range(self.iterations):
+        for i in range(self.iterations):
             noise = torch.randn(
                 *mean.shape[:-1], self.candidates, self.knots,
                 generator=self.generator, dtype=mean.dtype,
@@ -421,14 +425,15 @@ class PMPC(TensorDictModuleBase):
                 mean.unsqueeze(-2) + std.unsqueeze(-2) * noise, lo.unsqueeze(-2), hi.unsqueeze(-2)
             )
             cand[..., 0, :] = torch.clamp(mean, lo, hi)  # the current mean stays a candidate
-            costs = self._evaluate(cand, ctx)
-            costs = torch.where(torch.isfinite(costs), costs, torch.full_like(costs, float("inf")))
+            inf = float("inf")
+            costs = torch.nan_to_num(self._evaluate(cand, ctx), nan=inf, posinf=inf, neginf=inf)
             top = costs.topk(self.elites, dim=-1, largest=False)
             idx = top.indices.unsqueeze(-1).expand(*top.indices.shape, self.knots)
             elite = cand.gather(-2, idx)
-            mean = elite.mean(-2)
-            if self.elites > 1:
-                std = elite.std(-2).clamp_min(self.min_std)
+            if i + 1 < self.iterations:  # the next iteration's search distribution
+                mean = elite.mean(-2)
+                if self.elites > 1:
+                    std = elite.std(-2).clamp_min(self.min_std)
             improved = top.values[..., 0] < best_cost
             best = torch.where(improved.unsqueeze(-1), elite[..., 0, :], best)
             best_cost = torch.where(improved, top.values[..., 0], best_cost)
@@ -518,8 +523,7 @@ class PMPC(TensorDictModuleBase):
         x0 = tensordict.get(self.state_key)
         batch = x0.shape[:-1]
         m_ref = tensordict.get(self.reference_key, None)
-        m_ref = torch.zeros(*batch, 1) if m_ref is None else m_ref
-        m_ref = m_ref.to(dtype)
+        m_ref = torch.zeros(*batch, 1, dtype=dtype) if m_ref is None else m_ref.to(dtype)
         t = tensordict.get(self.time_key)[..., -1].to(dtype)
         prev = tensordict.get(self.plan_key, None)
         has_prev = tensordict.get(self.has_plan_key, None)
@@ -529,7 +533,7 @@ class PMPC(TensorDictModuleBase):
         prev = prev.to(dtype)
         # warm start: the previous plan shifted by one step (its last force repeated)
         shifted = torch.cat([prev[..., 1:], prev[..., -1:]], -1)
-        start = torch.where(has_prev, shifted, torch.full_like(shifted, self.initial_force))
+        start = torch.where(has_prev, shifted, self.initial_force)
         safe = start[..., 0]
         no_ref = (m_ref.squeeze(-1) <= 0) & (self.cost_terms is None)
         if self.reference_prior is not None:
@@ -546,22 +550,26 @@ class PMPC(TensorDictModuleBase):
             ctx["prep"] = self._prepare(x0, m_ref, velocity, weights)
         # bounds per horizon step: the force bounds, narrowed by the rate limit around the force
         # applied last (a grasp released abruptly is lost before any model can react)
-        last = torch.where(
-            has_prev.squeeze(-1), prev[..., 0], torch.full_like(safe, self.initial_force)
-        )
-        lo_h = torch.full_like(start, self.f_min)
-        hi_h = torch.full_like(start, self.f_max)
         if self.max_force_change is not None:
+            last = torch.where(has_prev, prev[..., :1], self.initial_force)  # [*B, 1]
             steps = torch.arange(1, self.horizon + 1, dtype=dtype)
-            lo_h = torch.maximum(lo_h, last.unsqueeze(-1) - self.max_force_decrease * steps)
-            hi_h = torch.minimum(hi_h, last.unsqueeze(-1) + self.max_force_change * steps)
-        ctx["knot_lo"], ctx["knot_hi"] = lo_h[..., self.knot_index], hi_h[..., self.knot_index]
-        knots0 = start[..., self.knot_index]
+            lo_h = (last - self.max_force_decrease * steps).clamp_min_(self.f_min)
+            hi_h = (last + self.max_force_change * steps).clamp_max_(self.f_max)
+        else:
+            lo_h = torch.full_like(start, self.f_min)
+            hi_h = torch.full_like(start, self.f_max)
+        sel = self._knot_sel
+        ctx["knot_lo"], ctx["knot_hi"] = lo_h[..., sel], hi_h[..., sel]
+        knots0 = start[..., sel]
         optimise = self._cem if self.method == "cem" else self._gradient
         with torch.no_grad():
             knots, cost = optimise(knots0.to(dtype), ctx)
-        plan = knots @ self.interp.to(knots.dtype)
-        bad = ~torch.isfinite(plan).all(-1) | ~torch.isfinite(cost) | no_ref
+        # one knot: the plan is that force throughout (knots @ interp, without the product)
+        if self.knots == 1:
+            plan = knots.expand(*batch, self.horizon)
+        else:
+            plan = knots @ self.interp.to(knots.dtype)
+        bad = ~(torch.isfinite(plan).all(-1) & torch.isfinite(cost)) | no_ref
         plan = torch.clamp(torch.where(bad.unsqueeze(-1), start, plan), lo_h, hi_h)
         force = torch.clamp(torch.where(bad, safe, plan[..., 0]), lo_h[..., 0], hi_h[..., 0])
         action = tensordict.get(self.action_key, None)
@@ -574,9 +582,7 @@ class PMPC(TensorDictModuleBase):
         tensordict.set(self.warm_key, has_prev.clone())
         elapsed = torch.full((*batch, 1), time.perf_counter() - started, dtype=torch.float32)
         tensordict.set(self.latency_key, elapsed)  # s, this call
-        tensordict.set(
-            self.cost_key, torch.where(bad, torch.zeros_like(cost), cost).unsqueeze(-1).to(x0.dtype)
-        )
+        tensordict.set(self.cost_key, cost.masked_fill(bad, 0.0).unsqueeze(-1).to(x0.dtype))
         # the new plan replaces the carried one; the primer copies it into "next"
         tensordict.set(self.plan_key, plan.to(torch.float32))
         tensordict.set(self.has_plan_key, torch.ones(*batch, 1, dtype=torch.bool))
