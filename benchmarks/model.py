@@ -10,7 +10,9 @@ and test. One thread.
   holding N = 1e2 .. 1e5 samples (flat: the cost does not grow with the data).
 * ``coverage95``: fraction of test targets inside the 95% predictive interval (M = 256).
 * ``mm_vs_mc_rel_err``: largest relative error (norm) of the 10-step moment-matched mean and
-  covariance against 1e5 Monte Carlo rollouts of the same predictive distribution.
+  covariance against 1e5 Monte Carlo rollouts of the same predictive distribution (M = 256),
+  ``*_by_step`` at each step (step 1 is exact up to Monte Carlo noise: what grows after it is
+  the Gaussian closure); ``default_mm_vs_mc_rel_err`` the same at the recipes' M.
 * ``exact_gp_rmse_ratio`` (ours / exact GP, test RMSE in standardised units) and
   ``exact_gp_predict_speedup`` (exact GP predict time / ours) for the largest M (``exact_gp_m``;
   every M in ``exact_gp_by_m``); ``default_rmse_ratio`` / ``default_predict_speedup`` the same
@@ -232,6 +234,32 @@ def _recipe_m() -> int:
         return int(yaml.safe_load(fh)["num_features"])
 
 
+def _mm_vs_mc(model, test, n_mc: int, steps: int = 10) -> list[float]:
+    """Relative error (norm; the larger of mean's and covariance's) of the moment-matched state
+    against ``n_mc`` Monte Carlo rollouts of the same predictive distribution, at each of
+    ``steps`` steps from a test state. Step 1 has exact input moments, so its error is the Monte
+    Carlo's own; later steps add the Gaussian closure's (the propagated distribution is not
+    Gaussian, moment matching treats it as one)."""
+    import torch
+
+    gen = torch.Generator().manual_seed(0)
+    x0 = test["energy", "state"][5].double()
+    s0 = torch.diag(model.out_std**2 * 0.01)
+    us = test["action"][5 : 5 + steps].double()
+    means, covs = model.rollout_moments(x0, s0, us)
+    x = x0 + torch.randn(n_mc, x0.shape[-1], generator=gen, dtype=torch.float64) @ (
+        torch.linalg.cholesky(s0).T
+    )
+    errors = []
+    for h in range(len(us)):
+        mu, epi, ale = model.predict(x, us[h].expand(n_mc, -1))
+        x = mu + torch.sqrt(epi + ale) * torch.randn(mu.shape, generator=gen, dtype=mu.dtype)
+        mc_m, mc_c = x.mean(0), torch.cov(x.T)
+        errors.append(round(max(float((means[h] - mc_m).norm() / mc_m.norm()),
+                                float((covs[h] - mc_c).norm() / mc_c.norm())), 4))  # fmt: skip
+    return errors
+
+
 def _variants(train, test, m: int, seeds, iters: int) -> dict:
     from torchrl_energy.models import FourierGaussianModel
 
@@ -312,24 +340,12 @@ def main(argv: list[str] | None = None) -> dict:
         print(f"N={n}: update {update_vs_n[n]} us/sample, predict {predict_vs_n[n]} us")
 
     # moment matching vs Monte Carlo over 10 steps on the energy model
-    model = base
-    x0 = test["energy", "state"][5].double()
-    s0 = torch.diag(model.out_std**2 * 0.01)
-    us = test["action"][5:15].double()
-    means, covs = model.rollout_moments(x0, s0, us)
     n_mc = 20000 if args.quick else 100000
-    x = x0 + torch.randn(n_mc, 10, dtype=torch.float64) @ torch.linalg.cholesky(s0).T
-    mm_err = 0.0
-    for h in range(len(us)):
-        mu, epi, ale = model.predict(x, us[h].expand(n_mc, -1))
-        x = mu + torch.sqrt(epi + ale) * torch.randn_like(mu)
-        mc_m, mc_c = x.mean(0), torch.cov(x.T)
-        mm_err = max(
-            mm_err,
-            float((means[h] - mc_m).norm() / mc_m.norm()),
-            float((covs[h] - mc_c).norm() / mc_c.norm()),
-        )
-    print(f"moment matching vs Monte Carlo, 10 steps: largest relative error {mm_err:.4f}")
+    mm_steps = _mm_vs_mc(base, test, n_mc)
+    mm_err = max(mm_steps)
+    mm_default = _mm_vs_mc(models[default_m], test, n_mc)
+    print(f"moment matching vs Monte Carlo, 10 steps: largest relative error {mm_err:.4f} "
+          f"(by step {mm_steps}); at M = {default_m}: {max(mm_default):.4f}")  # fmt: skip
 
     variants = _variants(train, test, default_m, seeds, iters)
 
@@ -360,6 +376,9 @@ def main(argv: list[str] | None = None) -> dict:
         "accuracy": accuracy,
         "coverage95": ours["coverage95"],
         "mm_vs_mc_rel_err": round(mm_err, 4),
+        "mm_vs_mc_rel_err_by_step": mm_steps,
+        "default_mm_vs_mc_rel_err": max(mm_default),
+        "default_mm_vs_mc_rel_err_by_step": mm_default,
         "exact_gp_rmse_ratio": by_m[top]["rmse_ratio"],
         "exact_gp_predict_speedup": by_m[top]["predict_speedup"],
         "exact_gp_m": top,

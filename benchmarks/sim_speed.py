@@ -19,8 +19,9 @@ what this host's step-time jitter alone costs), and ``lockstep_ceiling`` = indep
 lockstep_efficiency, the most a lock-stepped ParallelEnv with no overhead at all could give here.
 Lock-stepped envs are not what users run in parallel (on two cores torchrl's protocol costs ~2 ms
 of a 5 ms step): they run whole learning runs side by side. ``sweep_speedup`` is that throughput:
-the same learning runs (``torchrl-energy sweep`` over seeds, short trials) with two jobs at once
-over one at a time, wall time of the sweep one / two (target >= 1.7 on two cores).
+the same learning runs (``torchrl-energy sweep`` over 4 seeds of whole 10-trial runs; ``--quick``:
+2 seeds of 2 short trials) with two jobs at once over one at a time, wall time of the sweep one /
+two (target >= 1.7 on two cores).
 
     python benchmarks/sim_speed.py [--quick]
 
@@ -175,9 +176,11 @@ def _sweep_speedup(quick: bool) -> dict:
     import subprocess
 
     seeds = "0,1" if quick else "0,1,2,3"
-    runs = ["task=zlift_900g", f"seed={seeds}", "loop.trials=2", "loop.success_trials=0",
-            "task.duration=5.0" if quick else "task.duration=10.0", "log.rerun=false",
-            "log.plots=false", "log.progress=false"]  # fmt: skip
+    # the full benchmark times whole runs (10 trials of 25 s, what a study runs); --quick times
+    # 2 trials of 5 s, where a job's start-up (imports, scene) is a large share of a run
+    trials = ["loop.trials=2", "task.duration=5.0"] if quick else ["loop.trials=10"]
+    runs = ["task=zlift_900g", f"seed={seeds}", *trials, "loop.success_trials=0",
+            "log.rerun=false", "log.plots=false", "log.progress=false"]  # fmt: skip
     walls: dict[int, list[float]] = {1: [], 2: []}
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     for rep in range(1 if quick else 2):
