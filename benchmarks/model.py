@@ -14,7 +14,8 @@ and test. One thread.
   ``*_by_step`` at each step (step 1 is exact up to Monte Carlo noise: what grows after it is
   the Gaussian closure); ``default_mm_vs_mc_rel_err`` the same at the recipes' M.
 * ``exact_gp_rmse_ratio`` (ours / exact GP, test RMSE in standardised units) and
-  ``exact_gp_predict_speedup`` (exact GP predict time / ours) for the largest M (``exact_gp_m``;
+  ``exact_gp_predict_speedup`` (exact GP predict time / ours, B = 1, timed in back-to-back
+  pairs, the median ratio) for the largest M (``exact_gp_m``;
   every M in ``exact_gp_by_m``); ``default_rmse_ratio`` / ``default_predict_speedup`` the same
   at the recipes' M (recipes/model/fourier.yaml), the ratio averaged over ``seeds`` frequency
   draws: one test split of four trials makes a single draw's RMSE vary by +-15% (measured, iid
@@ -152,9 +153,11 @@ def _exact_gp_torch(train, test, model, iterations: int, subset: int):
 
         mean, _ = predict(zts)
         rmse = float((mean - yts).pow(2).mean().sqrt())
-        predict_s = _timeit(lambda: predict(zts[:1]), 50)
+        one = zts[:1]
+        predict_s = _timeit(lambda: predict(one), 50)
     return {"rmse": rmse, "fit_s": fit_s, "predict_s": predict_s, "impl": "torch_cholesky",
-            "subset": len(idx), "iterations": iterations}  # fmt: skip
+            "subset": len(idx), "iterations": iterations,
+            "predict": lambda: predict(one)}  # fmt: skip
 
 
 def _exact_gp(train, test, model, iterations: int):
@@ -211,7 +214,13 @@ def _exact_gp(train, test, model, iterations: int):
             return p.mean, p.variance
 
         predict_s = _timeit(predict_one, 50)
-    return {"rmse": rmse, "fit_s": fit_s, "predict_s": predict_s, "impl": "gpytorch"}
+
+    def predict_no_grad():
+        with torch.no_grad(), gpytorch.settings.fast_pred_var():
+            return predict_one()
+
+    return {"rmse": rmse, "fit_s": fit_s, "predict_s": predict_s, "impl": "gpytorch",
+            "predict": predict_no_grad}  # fmt: skip
 
 
 TRIAL_STEPS = 250  # 25 s trials at 10 Hz, none ended early (no grasp was lost)
@@ -232,6 +241,13 @@ def _recipe_m() -> int:
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     with open(os.path.join(root, "recipes", "model", "fourier.yaml")) as fh:
         return int(yaml.safe_load(fh)["num_features"])
+
+
+def _paired_speedup(slow, fast, repeats: int) -> float:
+    """Median over ``repeats`` of (time of ``slow`` / time of ``fast``), each pair timed back to
+    back: a ratio that a machine's load, which changes from minute to minute, mostly cancels."""
+    ratios = [_timeit(slow, 20) / _timeit(fast, 100) for _ in range(repeats)]
+    return round(statistics.median(ratios), 1)
 
 
 def _mm_vs_mc(model, test, n_mc: int, steps: int = 10) -> list[float]:
@@ -360,10 +376,13 @@ def main(argv: list[str] | None = None) -> dict:
     for v in variants.values():
         v["rmse_ratio"] = round(v["rmse"] / gp["rmse"], 3)
     ours = accuracy[256] if 256 in accuracy else accuracy[sizes[-1]]
+    gp_predict = gp.pop("predict")
     by_m = {
         m: {
             "rmse_ratio": round(accuracy[m]["rmse"] / gp["rmse"], 3),
-            "predict_speedup": round(gp["predict_s"] / (predict_us[m] * 1e-6), 1),
+            "predict_speedup": _paired_speedup(
+                gp_predict, lambda mo=models[m]: mo.predict(x1, u1), 3 if args.quick else 7
+            ),
         }
         for m in sizes
     }

@@ -622,7 +622,9 @@ HEADLINES = {
     "mass_estimate": [("slip / mass-error rank correlation", "slip_error_rank_corr", ">= 0.5")],
     "model": [("exact GP RMSE ratio (ours / GP)", "exact_gp_rmse_ratio", "<= 1.1"),
               ("exact GP predict speed-up", "exact_gp_predict_speedup", ">= 20"),
-              ("moment matching vs Monte Carlo", "mm_vs_mc_rel_err", "< 0.05")],
+              ("moment matching vs Monte Carlo", "mm_vs_mc_rel_err", "< 0.05"),
+              ("recipes' M: RMSE ratio, mean over frequency seeds", "default_rmse_ratio",
+               "<= 1.1")],
     "planner": [("CEM p50 / p99 (ms)", ("cem_p50_ms", "cem_p99_ms"), ""),
                 ("gradient p50 / p99 (ms)", ("gradient_p50_ms", "gradient_p99_ms"), ""),
                 ("speed-up vs torchrl CEMPlanner", "speedup_vs_torchrl", ""),
@@ -819,6 +821,23 @@ def render_model(data: Path) -> str:
               "sample (M = 256): flat in N.",
               f"- Moment matching vs 1e5-sample Monte Carlo over 10 steps: largest relative error "
               f"{res['mm_vs_mc_rel_err']:.1%} (target 5%)."]  # fmt: skip
+    if "mm_vs_mc_rel_err_by_step" in res:
+        steps = ", ".join(f"{e:.1%}" for e in res["mm_vs_mc_rel_err_by_step"])
+        lines[-1] += (f" By step: {steps}; at the recipes' M = {res['default_m']}: "
+                      f"{res['default_mm_vs_mc_rel_err']:.1%}.")  # fmt: skip
+    variants = res.get("variants")
+    if variants:
+        seeds = len(res.get("seeds", []))
+        lines += ["", f"At the recipes' M = {res['default_m']}, each spectral construction over "
+                  f"{seeds} frequency seeds (test RMSE mean +- sd; ratio to the exact GP; 95% "
+                  "coverage over all test transitions and per test trial):", "",
+                  "| variant | test RMSE | vs exact GP | 95% coverage | by test trial | fit (s) |",
+                  "|---|---|---|---|---|---|"]  # fmt: skip
+        for name, v in variants.items():
+            trials = ", ".join(f"{c:.2f}" for c in v.get("coverage95_by_trial", []))
+            lines.append(f"| {name} | {v['rmse']:.3f} +- {v['rmse_sd']:.3f} | "
+                         f"{v.get('rmse_ratio', '-')} | {v['coverage95']} | {trials} | "
+                         f"{v['fit_s']} |")  # fmt: skip
     return "\n".join(lines)
 
 
