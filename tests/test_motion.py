@@ -70,6 +70,16 @@ def test_y_rotate_moves_the_centroid_on_an_arc_about_the_pivot():
     torch.testing.assert_close(lever.norm(dim=-1), torch.full((200,), radius, dtype=torch.float64))
 
 
+def test_phase_after_the_ramp_alone_equals_it_beside_ramp_times():
+    """Times all past the ramp take a shorter path: bit for bit what they get in a batch that
+    also holds times inside the ramp."""
+    mo = NominalMotion("xz_circle")
+    late = torch.linspace(mo.ramp, 30.0, 400, dtype=torch.float64)
+    mixed = torch.cat([torch.linspace(0.0, 0.99 * mo.ramp, 50, dtype=torch.float64), late])
+    for alone, beside in zip(mo.phase(late), mo.phase(mixed), strict=True):
+        assert torch.equal(alone, beside[50:])
+
+
 @pytest.mark.parametrize("kind", [*MOTIONS, "mixed"])
 def test_command_is_velocity_then_angular_velocity(kind):
     """``command``'s velocity-only arithmetic is ``state``'s, bit for bit (in and after the ramp,

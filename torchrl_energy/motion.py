@@ -266,6 +266,8 @@ class NominalMotion:
         w, tr = self.omega, self.ramp
         if tr == 0:
             return w * t, torch.full_like(t, w), torch.zeros_like(t)
+        if bool((t >= tr).all()):  # all past the ramp (most calls): the branch below, alone
+            return w * (tr / 2 + (t - tr)), torch.full_like(t, w), torch.zeros_like(t)
         u = (t / tr).clamp(max=1.0)
         in_ramp = t < tr
         phi = torch.where(in_ramp, w * tr * (u**3 - u**4 / 2), w * (tr / 2 + (t - tr)))
