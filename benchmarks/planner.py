@@ -13,7 +13,10 @@ warm-start from their previous plan), horizon 10, mass reference 0.9 kg:
 * ours runs the recipes' settings (``recipes/planner/cem.yaml``, ``gradient.yaml``: candidates,
   elites, iterations, particles, steps); ``cem_64x4_p50_ms`` and ``budget_cost_ratio`` are our
   CEM at torchrl's budget (64 candidates x 4 iterations, top 8) and the expected cost of the
-  recipe's choice over that budget's (median over states, the same judge).
+  recipe's choice over that budget's (median over states, the same judge);
+  ``gradient_cost_ratio_vs_cem`` the gradient planner's choice over the CEM's (the same judge) and
+  ``gradient_vs_cem_force_mae`` the mean gap between their forces (N; each planner follows its
+  own plans, rate-limited from its own last force, so the two drift apart where the cost is flat).
 
     python benchmarks/planner.py [--quick] [--features 256]
 
@@ -140,16 +143,18 @@ def main(argv: list[str] | None = None) -> dict:
     # common evaluator: a constant force over the horizon, 32 fresh particles
     judge = PMPC(model, cost, motion, force_bounds=bounds, particles=32, seed=123)
     weights = model.sample_weights(32, generator=torch.Generator().manual_seed(7))
-    ratios, budget = [], []
+    ratios, budget, grad_vs_cem = [], [], []
     for k in range(calls):
         td = step_td(k)
         vel = judge._horizon_inputs(td["tactile", "time"][-1])
-        f = torch.tensor([[cem_f[k]] * 10, [t_f[k]] * 10, [big_f[k]] * 10], dtype=torch.float64)
+        f = torch.tensor([[cem_f[k]] * 10, [t_f[k]] * 10, [big_f[k]] * 10, [grad_f[k]] * 10],
+                         dtype=torch.float64)  # fmt: skip
         c = judge.sequence_cost(
             td["energy", "state"], td["energy", "mass_reference"], vel, f, weights
         )
         ratios.append(float(c[0] / c[1]))
         budget.append(float(c[0] / c[2]))
+        grad_vs_cem.append(float(c[3] / c[0]))
     ms = 1000.0
     summary = {
         "cem_p50_ms": round(statistics.median(cem_lat) * ms, 2),
@@ -162,6 +167,7 @@ def main(argv: list[str] | None = None) -> dict:
         "cem_64x4_p50_ms": round(statistics.median(big_lat) * ms, 2),
         "budget_cost_ratio": round(statistics.median(budget), 4),
         "cem_settings": settings["cem"],
+        "gradient_cost_ratio_vs_cem": round(statistics.median(grad_vs_cem), 4),
         "gradient_vs_cem_force_mae": round(
             statistics.mean(abs(a - b) for a, b in zip(cem_f, grad_f, strict=True)), 3
         ),

@@ -856,6 +856,10 @@ def render_planner(data: Path) -> str:
            "recipe's choice costs "
            f"{res['budget_cost_ratio']}x that budget's (`budget_cost_ratio`, median)."]
           if "budget_cost_ratio" in res else []),
+        *(["", f"The gradient planner's choice costs {res['gradient_cost_ratio_vs_cem']}x the "
+           "CEM's (median over states, the same judge); their forces differ by "
+           f"{res['gradient_vs_cem_force_mae']} N on average."]
+          if "gradient_cost_ratio_vs_cem" in res else []),
     ])  # fmt: skip
 
 
