@@ -356,12 +356,17 @@ def _velocity_command(kind: str, a: float, phi, dphi, pivot) -> torch.Tensor:
     if kind == "xz_circle":
         return torch.stack([a * c * dphi, zero, a * s * dphi, zero, zero, zero], -1)
     theta, dtheta = a * s, a * c * dphi  # y_rotate (see ``_kinematics``)
+    _, _, rx, rz = _y_rotate_lever(theta, pivot)
+    return torch.stack([dtheta * rz, zero, -dtheta * rx, zero, dtheta, zero], -1)
+
+
+def _y_rotate_lever(theta, pivot):
+    """y_rotate's lever r = C - pivot at rest (r0x, r0z) and rotated about y by ``theta``:
+    r(theta) = R_y(theta) r0, its (rx, rz)."""
     px, _, pz = pivot
     r0x, r0z = -px, -pz
     ct, st = torch.cos(theta), torch.sin(theta)
-    rx = ct * r0x + st * r0z
-    rz = -st * r0x + ct * r0z
-    return torch.stack([dtheta * rz, zero, -dtheta * rx, zero, dtheta, zero], -1)
+    return r0x, r0z, ct * r0x + st * r0z, -st * r0x + ct * r0z
 
 
 def _kinematics(kind: str, a, phi, dphi, ddphi, pivot) -> MotionState:
@@ -385,12 +390,7 @@ def _kinematics(kind: str, a, phi, dphi, ddphi, pivot) -> MotionState:
         theta = a * s
         dtheta = a * c * dphi
         ddtheta = a * (-s * dphi**2 + c * ddphi)
-        px, _, pz = pivot
-        # lever r = C - pivot, rotated about y: r(theta) = R_y(theta) r0
-        r0x, r0z = -px, -pz
-        ct, st = torch.cos(theta), torch.sin(theta)
-        rx = ct * r0x + st * r0z
-        rz = -st * r0x + ct * r0z
+        r0x, r0z, rx, rz = _y_rotate_lever(theta, pivot)  # lever r = C - pivot
         pos = torch.stack([rx - r0x, zero, rz - r0z], -1)
         # v = omega x r with omega = (0, dtheta, 0): (dtheta rz, 0, -dtheta rx)
         vel = torch.stack([dtheta * rz, zero, -dtheta * rx], -1)

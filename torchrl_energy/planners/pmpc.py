@@ -416,6 +416,7 @@ class PMPC(TensorDictModuleBase):
         lo, hi = ctx["knot_lo"], ctx["knot_hi"]
         best_cost = torch.full(mean.shape[:-1], float("inf"), dtype=mean.dtype)
         best = mean.clone()
+        inf = float("inf")
         for i in range(self.iterations):
             noise = torch.randn(
                 *mean.shape[:-1], self.candidates, self.knots,
@@ -425,7 +426,6 @@ class PMPC(TensorDictModuleBase):
                 mean.unsqueeze(-2) + std.unsqueeze(-2) * noise, lo.unsqueeze(-2), hi.unsqueeze(-2)
             )
             cand[..., 0, :] = torch.clamp(mean, lo, hi)  # the current mean stays a candidate
-            inf = float("inf")
             costs = torch.nan_to_num(self._evaluate(cand, ctx), nan=inf, posinf=inf, neginf=inf)
             top = costs.topk(self.elites, dim=-1, largest=False)
             idx = top.indices.unsqueeze(-1).expand(*top.indices.shape, self.knots)
