@@ -8,6 +8,11 @@ each algorithm on the same recipe (energy_tactile, its cost as the model-free re
 * SAC: ``torchrl-energy train algo=sac algo.budget_s=--sac-budget`` (``--algos`` picks the
   model-free algorithms, both by default).
 
+Both budgets default to 2500 s (100 trials of 25 s, the ``algo`` recipes' own ``budget_s``):
+about 8x the 317 s of interaction after which a 750 s PPO run on 0.9 kg Z-lift held its F*
+within 10% of its final value (the ``*_force_settled_s`` rule below). That figure tells where
+each run plateaued; a run that settles near the end of its budget had not, and needs more.
+
 Their learning curves (grasp duration and mean F* against simulated interaction time, median
 and IQR over seeds) share axes in ``learning_curves.png``. ``*_time_to_25s`` is the interaction
 time to a run's first trial held for the whole trial (median over seeds; null if the median run
@@ -29,7 +34,7 @@ policy as deployed (``distilled.npz`` through ``DeployedPolicy``: numpy, the dec
 the rate-limit projection) and as the ``TensorDictModule`` the env rollouts run
 (``distilled_*``: the same function; ``deployed_*`` the numpy form).
 
-    python benchmarks/rl.py [--quick] [--seeds 3] [--algos ppo,sac] [--ppo-budget 5000]
+    python benchmarks/rl.py [--quick] [--seeds 3] [--algos ppo,sac] [--ppo-budget 2500]
                             [--sac-budget 2500] [--mbrl-trials 10] [--dagger 3]
                             [--eval-trials 3] [--workers 2] [--no-100hz]
 
@@ -258,7 +263,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
     q = args.quick
     seeds = args.seeds or (1 if q else 3)
-    ppo_budget = args.ppo_budget or (6.0 if q else 5000.0)
+    ppo_budget = args.ppo_budget or (6.0 if q else 2500.0)
     sac_budget = args.sac_budget or (6.0 if q else 2500.0)
     algos = [x for x in args.algos.split(",") if x]
     if any(x not in ("ppo", "sac") for x in algos):
