@@ -15,7 +15,8 @@ changed and its own ``method.label`` (so its runs get their own directories):
 - ``taxels``: ``env=sim_taxels`` (the same method and physics, its tactile force and position
   from the taxel arrays): the control arm of ``method=energy_tactile_slip`` in the method
   comparison, which runs on that env and adds the dissipated work P^D; E-T+Slip against this
-  variant is what P^D itself contributes.
+  variant is what P^D itself contributes. That comparison is on the dynamic tier only, so this
+  variant runs there only.
 
 Default tier: 0.9 kg on Z-lift, XZ-circle and Y-rotate; dynamic tier: its 17 pairs
 (``recipes/task/dyn_*.yaml``); seeds 0-2, the whole 10-trial budget (``loop.success_trials=0``),
@@ -60,6 +61,8 @@ OUT = "benchmarks/out/ablations"
 # shown beside the variants on the dynamic tier, never run here: the method comparison's
 # Energy-Tactile+Slip runs, the arm that the taxels variant controls for
 REUSED = {"with_dissipation": "energy_tactile_slip"}
+# variants whose counterpart exists on the dynamic tier alone (see ``taxels`` above)
+DYNAMIC_ONLY = {"taxels"}
 
 
 def label(variant: str) -> str:
@@ -152,6 +155,8 @@ def main(argv: list[str] | None = None) -> dict:
         for tier in tiers:
             tasks = TIERS[tier][:1] if args.quick else TIERS[tier]
             for variant in variants:
+                if tier == "default" and variant in DYNAMIC_ONLY:
+                    continue
                 sweep(tier, variant, tasks, seeds, trials, args.out, args.jobs, args.quick)
     runs = load(args.out, tiers, variants, seeds.split(","), args.quick)
     result = summary(runs, comparison.least_holding_forces())

@@ -355,3 +355,15 @@ def test_ablation_runs_summary_and_table(tmp_path):
         "finished\n"
     )
     assert results.collect_ablations(only, tmp_path / "data2") == {}
+
+
+def test_ablations_run_the_taxel_arm_on_the_dynamic_tier_only(tmp_path, monkeypatch):
+    """``taxels`` controls for Energy-Tactile+Slip, which the dynamic tier's comparison alone
+    runs: the whole ablation command sweeps it there and skips it on the default tier."""
+    ablations = load("ablations")
+    calls = []
+    monkeypatch.setattr(
+        ablations, "sweep", lambda tier, variant, *a, **k: calls.append((tier, variant))
+    )
+    ablations.main(["--variants", "no_energy,taxels", "--out", str(tmp_path / "ablations")])
+    assert calls == [("default", "no_energy"), ("dynamic", "no_energy"), ("dynamic", "taxels")]
