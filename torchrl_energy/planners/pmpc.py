@@ -414,9 +414,9 @@ class PMPC(TensorDictModuleBase):
     def _cem(self, mean: torch.Tensor, ctx: dict):
         std = torch.full_like(mean, self.init_std)
         lo, hi = ctx["knot_lo"], ctx["knot_hi"]
-        best_cost = torch.full(mean.shape[:-1], float("inf"), dtype=mean.dtype)
-        best = mean.clone()
         inf = float("inf")
+        best_cost = torch.full(mean.shape[:-1], inf, dtype=mean.dtype)
+        best = mean.clone()
         for i in range(self.iterations):
             noise = torch.randn(
                 *mean.shape[:-1], self.candidates, self.knots,
