@@ -150,22 +150,68 @@ def collect(out: Path, data: Path) -> dict:
 
 def collect_ablations(out: Path, data: Path) -> dict:
     """The ablation runs -> ``docs/data/ablation_runs.json``: ``{tier: {variant: {task: [runs]}}}``
-    (the dynamic tier's ``full`` variant from the method comparison's runs)."""
+    (the dynamic tier's ``full`` variant from the method comparison's runs), with each run's seed
+    under ``seeds`` in the same layout.
+
+    Runs already in ``data`` are kept: a run found in ``out`` adds its seed or replaces the stored
+    run of that seed, so a sweep finished part by part on machines that keep no ``out`` between
+    them collects into one file."""
     seeds = ablations.SEEDS.split(",")
     variants = [*ablations.VARIANTS, *ablations.REUSED]
-    found = ablations.load(str(out / "ablations"), ablations.TIERS, variants, seeds)
-    if not any(v in ablations.VARIANTS and v != "full" for by in found.values() for v in by):
-        return {}  # the method comparison's runs alone are no ablation
-    runs = {tier: {v: {t: [_trim(r) for r in rs] for t, rs in by.items()}
-                   for v, by in variants.items()} for tier, variants in found.items()}  # fmt: skip
+    dst = data / "ablation_runs.json"
+    merged = _stored_ablation_runs(dst, seeds)
+    fresh = False
+    for seed in seeds:
+        found = ablations.load(str(out / "ablations"), ablations.TIERS, variants, [seed])
+        for tier, by in found.items():
+            for v, by_task in by.items():
+                fresh = fresh or (v in ablations.VARIANTS and v != "full")
+                for t, rs in by_task.items():
+                    merged.setdefault(tier, {}).setdefault(v, {}).setdefault(t, {})[seed] = _trim(
+                        rs[0]
+                    )
+    if not fresh:
+        return {}  # nothing new in ``out``; the method comparison's runs alone are no ablation
+    order = {s: k for k, s in enumerate(seeds)}
+    runs: dict = {}
+    run_seeds: dict = {}
+    for tier, by in merged.items():
+        for v, by_task in by.items():
+            for t, per_seed in by_task.items():
+                ks = sorted(per_seed, key=lambda s: order.get(s, len(order)))
+                runs.setdefault(tier, {}).setdefault(v, {})[t] = [per_seed[k] for k in ks]
+                run_seeds.setdefault(tier, {}).setdefault(v, {})[t] = ks
     plan = {"tiers": {k: list(v) for k, v in ablations.TIERS.items()},
             "variants": variants, "seeds": seeds, "trials": 10,
             "command": "python benchmarks/ablations.py"}  # fmt: skip
-    (data / "ablation_runs.json").write_text(json.dumps(
-        {"runs": runs, "plan": plan, "date": datetime.date.today().isoformat(),
-         "machine": machine()}))  # fmt: skip
+    dst.write_text(json.dumps(
+        {"runs": runs, "seeds": run_seeds, "plan": plan,
+         "date": datetime.date.today().isoformat(), "machine": machine()}))  # fmt: skip
     return {"ablation_runs": sum(len(r) for v in runs.values() for m in v.values()
                                  for r in m.values())}  # fmt: skip
+
+
+def _stored_ablation_runs(path: Path, seeds: list[str]) -> dict:
+    """``{tier: {variant: {task: {seed: rows}}}}`` of an ``ablation_runs.json`` (empty if none).
+    A file written before runs carried their seed lists each pair's runs in seed order from the
+    plan's first seed: those were collected only with every earlier seed present."""
+    if not path.exists():
+        return {}
+    rec = json.loads(path.read_text())
+    stored = rec.get("seeds", {})
+    merged: dict = {}
+    for tier, by in rec["runs"].items():
+        for v, by_task in by.items():
+            for t, rs in by_task.items():
+                ks = stored.get(tier, {}).get(v, {}).get(t) or seeds[: len(rs)]
+                if len(ks) != len(rs):
+                    raise ValueError(
+                        f"{path}: runs.{tier}.{v}.{t} holds {len(rs)} runs but "
+                        f"seeds.{tier}.{v}.{t} names {len(ks)}; restore the file from git and "
+                        "collect again"
+                    )
+                merged.setdefault(tier, {}).setdefault(v, {})[t] = dict(zip(ks, rs, strict=True))
+    return merged
 
 
 def collect_dynamic_comparison(out: Path, data: Path, whole_seeds: bool = True) -> dict:

@@ -357,6 +357,45 @@ def test_ablation_runs_summary_and_table(tmp_path):
     assert results.collect_ablations(only, tmp_path / "data2") == {}
 
 
+def test_ablation_collect_keeps_stored_runs_and_replaces_a_seed_run_again(tmp_path):
+    """A sweep finished part by part on machines that keep no ``benchmarks/out``: each collect
+    adds its seeds to ``docs/data`` and keeps the others; a seed collected again replaces its
+    run; a file written before runs carried their seed reads as seeds from the first."""
+    results = load("results")
+    data = tmp_path / "data"
+    data.mkdir()
+    dyn = "dyn_zlift_900g"
+
+    def collect_one(name, seed, force):
+        out = tmp_path / name
+        write_run(out / "ablations" / "dynamic", dyn, "energy_tactile_no_effort", seed,
+                  [row(0, 25.0, 25.0, force)], done=True)  # fmt: skip
+        return results.collect_ablations(out, data)
+
+    assert collect_one("first", 1, 7.0) == {"ablation_runs": 1}
+    assert collect_one("second", 0, 6.0) == {"ablation_runs": 2}
+    rec = json.loads((data / "ablation_runs.json").read_text())
+    assert rec["seeds"]["dynamic"]["no_effort"][dyn] == ["0", "1"]  # in seed order
+    assert [r[0]["mean_force"] for r in rec["runs"]["dynamic"]["no_effort"][dyn]] == [6.0, 7.0]
+    assert collect_one("third", 1, 9.0) == {"ablation_runs": 2}  # seed 1 again: replaced
+    rec = json.loads((data / "ablation_runs.json").read_text())
+    assert [r[0]["mean_force"] for r in rec["runs"]["dynamic"]["no_effort"][dyn]] == [6.0, 9.0]
+    # nothing new to collect: the file is left as it is
+    assert results.collect_ablations(tmp_path / "empty", data) == {}
+    assert json.loads((data / "ablation_runs.json").read_text()) == rec
+    # a file without seeds: its two runs are seeds 0 and 1, and seed 2 joins them
+    del rec["seeds"]
+    (data / "ablation_runs.json").write_text(json.dumps(rec))
+    assert collect_one("fourth", 2, 5.0) == {"ablation_runs": 3}
+    rec = json.loads((data / "ablation_runs.json").read_text())
+    assert rec["seeds"]["dynamic"]["no_effort"][dyn] == ["0", "1", "2"]
+    # a seed list that does not match its runs is an error naming the field
+    rec["seeds"]["dynamic"]["no_effort"][dyn] = ["0"]
+    (data / "ablation_runs.json").write_text(json.dumps(rec))
+    with pytest.raises(ValueError, match=f"seeds.dynamic.no_effort.{dyn} names 1"):
+        collect_one("fifth", 0, 6.0)
+
+
 def test_ablations_run_the_taxel_arm_on_the_dynamic_tier_only(tmp_path, monkeypatch):
     """``taxels`` controls for Energy-Tactile+Slip, which the dynamic tier's comparison alone
     runs: the whole ablation command sweeps it there and skips it on the default tier."""
