@@ -38,7 +38,13 @@ the rate-limit projection) and as the ``TensorDictModule`` the env rollouts run
                             [--sac-budget 2500] [--mbrl-trials 10] [--dagger 3]
                             [--eval-trials 3] [--workers 2] [--no-100hz]
 
-Resumable: a finished run (its ``done`` file) is reused, an interrupted one resumed. ``--quick``
+Resumable: a finished run (its ``done`` file) is reused, an interrupted one resumed. Each
+finished PPO and SAC run is also written to ``--store`` (``docs/data/rl_runs.json``: its
+per-trial metrics, the overrides it ran with, the commit), and a run found there with the same
+algorithm, task, seed and overrides is not run again: the model-free runs, most of the
+benchmark's time, accumulate across machines that keep no ``benchmarks/out`` (commit the file).
+The MBRL runs are always run here (minutes), since the distillation needs their run
+directories. ``--store ''`` keeps nothing. ``--quick``
 (Z-lift only, one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 2 trials, PPO and
 SAC 6 s each (SAC with minibatches of 16 steps), one DAgger round, one evaluation trial, 1 s at
 100 Hz) runs in ``benchmarks/out/rl_quick``. The last line of output is one JSON object.
@@ -51,14 +57,20 @@ import json
 import math
 import os
 import statistics
+import subprocess
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 
 os.environ.setdefault("MUJOCO_GL", "disable")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 TASKS = {"z_lift": "zlift_900g", "xz_circle": "xzcircle_900g", "y_rotate": "yrotate_900g"}
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+STORE = os.path.join(ROOT, "docs", "data", "rl_runs.json")
+# the per-trial metrics a stored run keeps (what the summary and the curves read)
+STORED_KEYS = ("trial", "policy", "held", "grasp_duration", "interaction_time", "mean_force",
+               "max_slip_mm", "mass_rel_err")  # fmt: skip
 QUIET = ["log.progress=false", "log.rerun=false", "log.plot_every_s=1e9"]
 
 
@@ -155,6 +167,66 @@ def _evaluate(job: tuple) -> dict:
     return {"task": task, "seed": seed, "hz": hz,
             "rows": {k: [{f: r.get(f) for f in ("grasp_duration", "mean_force", "max_slip_mm")}
                          for r in v] for k, v in rows.items()}}  # fmt: skip
+
+
+class RunStore:
+    """Finished model-free runs kept in a JSON file across machines: ``get`` a job's run (its
+    algorithm, task, seed and overrides all equal) or ``None``; ``put`` writes the file at once
+    (atomically), so a benchmark killed later keeps every run finished before."""
+
+    def __init__(self, path: str):
+        self.path = path
+        self.runs: list[dict] = []
+        if os.path.exists(path):
+            with open(path) as fh:
+                rec = json.load(fh)
+            if not isinstance(rec, dict) or not isinstance(rec.get("runs"), list):
+                raise ValueError(f"{path}: expected {{'runs': [...]}}; restore it from git or "
+                                 "delete it (its runs are then run again)")  # fmt: skip
+            self.runs = rec["runs"]
+
+    @staticmethod
+    def _key(job: tuple) -> tuple:
+        algo, task, seed, _out, extra = job
+        return algo, task, int(seed), tuple(extra)
+
+    @staticmethod
+    def _stored_key(r: dict) -> tuple:
+        return r["algo"], r["task"], r["seed"], tuple(r["overrides"])
+
+    def get(self, job: tuple) -> dict | None:
+        key = self._key(job)
+        return next((r for r in self.runs if self._stored_key(r) == key), None)
+
+    def put(self, job: tuple, result: dict) -> None:
+        key = self._key(job)
+        rows = [{k: m.get(k) for k in STORED_KEYS} for m in result["metrics"]]
+        entry = {"algo": key[0], "task": key[1], "seed": key[2], "overrides": list(key[3]),
+                 "target": result["target"], "wall_s": result["wall_s"], "commit": _commit(),
+                 "metrics": rows}  # fmt: skip
+        self.runs = [r for r in self.runs if self._stored_key(r) != key]
+        self.runs.append(entry)
+        self.runs.sort(key=lambda r: (r["algo"], r["task"], r["seed"]))
+        os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
+        tmp = self.path + ".tmp"
+        with open(tmp, "w") as fh:
+            json.dump({"runs": self.runs, "command": "python benchmarks/rl.py"}, fh)
+        os.replace(tmp, self.path)
+
+    def result(self, job: tuple, out: str) -> dict:
+        """A stored run in ``_train``'s result layout (``run_dir``: where it would have run)."""
+        r = self.get(job)
+        return {"algo": r["algo"], "task": r["task"], "seed": r["seed"],
+                "run_dir": os.path.join(out, "(stored)"), "metrics": r["metrics"],
+                "target": r["target"], "wall_s": r["wall_s"], "stored": True}  # fmt: skip
+
+
+def _commit() -> str | None:
+    try:
+        return subprocess.run(["git", "-C", ROOT, "rev-parse", "--short", "HEAD"], check=True,
+                              capture_output=True, text=True).stdout.strip()  # fmt: skip
+    except (OSError, subprocess.CalledProcessError):
+        return None
 
 
 def _latency(run_dir: str, quick: bool = False) -> dict:
@@ -260,6 +332,9 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--no-100hz", action="store_true", help="evaluate at 10 Hz only")
     p.add_argument("--out", default=None)
+    p.add_argument("--store", default=None,
+                   help="finished PPO/SAC runs kept across machines (default "
+                        "docs/data/rl_runs.json; --quick: none; '' for none)")  # fmt: skip
     args = p.parse_args(argv)
     q = args.quick
     seeds = args.seeds or (1 if q else 3)
@@ -285,9 +360,22 @@ def main(argv: list[str] | None = None) -> dict:
              for algo in algos for t in tasks.values() for s in range(seeds)]  # fmt: skip
     rates = (10,) if args.no_100hz else (10, 100)
     steps = 300 if q else 2000
+    store_path = args.store if args.store is not None else ("" if q else STORE)
+    store = RunStore(store_path) if store_path else None
+    stored = {k for k, j in enumerate(jobs) if store and j[0] != "mbrl" and store.get(j)}
     # one pool for every stage: its workers import torch, torchrl and MuJoCo once
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
-        runs = list(pool.map(_train, jobs))
+        futures = {pool.submit(_train, j): k for k, j in enumerate(jobs) if k not in stored}
+        done: dict[int, dict] = {k: store.result(jobs[k], out) for k in stored}
+        for f in as_completed(futures):
+            k = futures[f]
+            done[k] = f.result()
+            if store and jobs[k][0] != "mbrl":
+                store.put(jobs[k], done[k])
+            print(f"[rl] {jobs[k][0]} {jobs[k][1]} seed {jobs[k][2]}: {len(done[k]['metrics'])} "
+                  f"trials, {done[k]['wall_s']} s wall ({len(done)} of {len(jobs)} runs)",
+                  flush=True)  # fmt: skip
+        runs = [done[k] for k in range(len(jobs))]
         train_wall = time.time() - start
         plot_curves(runs, os.path.join(out, "learning_curves.png"), tasks)
         mbrl = [r for r in runs if r["algo"] == "mbrl"]
@@ -377,6 +465,7 @@ def main(argv: list[str] | None = None) -> dict:
         "dagger": dagger,
         "eval_trials": eval_trials,
         "train_wall_s": round(train_wall, 1),
+        "stored_runs": len(stored),  # model-free runs read from --store, not run here
         "wall_s": round(time.time() - start, 1),
         "curves": os.path.join(out, "learning_curves.png"),
     }

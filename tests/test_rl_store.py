@@ -1,0 +1,62 @@
+"""benchmarks/rl.py's run store: finished model-free runs kept across machines."""
+
+import importlib.util
+import json
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def load_rl():
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    spec = importlib.util.spec_from_file_location("rl_bench", ROOT / "benchmarks" / "rl.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def result(durations, force=6.0):
+    rows = [{"trial": k, "policy": "ppo", "held": d >= 25.0, "grasp_duration": d,
+             "interaction_time": 25.0 * (k + 1), "mean_force": force, "max_slip_mm": 1.0,
+             "mass_rel_err": 0.01, "ppo_loss_critic": 1.2}
+            for k, d in enumerate(durations)]  # fmt: skip
+    return {"metrics": rows, "target": 25.0, "wall_s": 12.5}
+
+
+def test_a_stored_run_is_found_by_its_job_alone_and_survives_a_new_store(tmp_path):
+    rl = load_rl()
+    path = tmp_path / "rl_runs.json"
+    job = ("ppo", "zlift_900g", 1, "out/a", ["algo.budget_s=2500.0"])
+    store = rl.RunStore(str(path))
+    assert store.get(job) is None
+    store.put(job, result([3.0, 25.0]))
+    # another process, another out dir: the same algorithm, task, seed and overrides match
+    again = rl.RunStore(str(path))
+    found = again.get(("ppo", "zlift_900g", 1, "elsewhere", ["algo.budget_s=2500.0"]))
+    assert [m["grasp_duration"] for m in found["metrics"]] == [3.0, 25.0]
+    assert "ppo_loss_critic" not in found["metrics"][0]  # only what the summary reads
+    assert set(rl.STORED_KEYS) <= set(found["metrics"][0])
+    # any difference in the job is another run
+    for other in [("sac", "zlift_900g", 1, "o", ["algo.budget_s=2500.0"]),
+                  ("ppo", "xzcircle_900g", 1, "o", ["algo.budget_s=2500.0"]),
+                  ("ppo", "zlift_900g", 2, "o", ["algo.budget_s=2500.0"]),
+                  ("ppo", "zlift_900g", 1, "o", ["algo.budget_s=750.0"])]:  # fmt: skip
+        assert again.get(other) is None
+    # a run put again replaces its entry
+    again.put(job, result([25.0, 25.0, 25.0], force=5.0))
+    runs = json.loads(path.read_text())["runs"]
+    assert len(runs) == 1 and runs[0]["metrics"][-1]["mean_force"] == 5.0
+    res = rl.RunStore(str(path)).result(job, "out/a")
+    assert res["stored"] and rl._tail(res["metrics"], "mean_force") == 5.0
+    assert rl._first_full(res["metrics"], res["target"]) == 25.0
+
+
+def test_a_malformed_store_names_the_file_and_the_fix(tmp_path):
+    rl = load_rl()
+    path = tmp_path / "rl_runs.json"
+    path.write_text(json.dumps([1, 2]))
+    with pytest.raises(ValueError, match="rl_runs.json: expected .*restore it from git"):
+        rl.RunStore(str(path))
