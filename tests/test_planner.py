@@ -366,3 +366,23 @@ def test_risk_averse_planning_pays_for_force_where_the_model_is_sure(uncertain_m
             assert out["planner", "expected_cost"].item() <= costs.min().item() * 1.01, risk
         assert found[1.0] >= 6.0, (seed, found)
         assert found[1.0] - found[0.0] > 1.0, (seed, found)
+
+
+def test_the_gradient_planners_adam_step_is_torch_adam_float_for_float():
+    """The planner's own Adam update gives the same floats as ``torch.optim.Adam`` (defaults)
+    over a run of steps, on a batch of decisions, float64 and float32."""
+    from torchrl_energy.planners.pmpc import _adam_step
+
+    gen = torch.Generator().manual_seed(3)
+    for dtype in (torch.float64, torch.float32):
+        start = torch.randn(4, 3, generator=gen, dtype=dtype) * 5
+        grads = [torch.randn(4, 3, generator=gen, dtype=dtype) * 10**k for k in (-3, 0, 2, 1, 0)]
+        ref = start.clone()
+        opt = torch.optim.Adam([ref], lr=0.7)
+        ours, moments = start.clone(), (torch.zeros_like(start), torch.zeros_like(start))
+        for step, g in enumerate(grads, 1):
+            ref.grad = g.clone()
+            opt.step()
+            _adam_step(ours, g, moments, step, 0.7)
+            assert torch.equal(ours, ref), (dtype, step)
+        assert not torch.equal(ours, start)

@@ -501,17 +501,17 @@ class PMPC(TensorDictModuleBase):
     def _gradient(self, mean: torch.Tensor, ctx: dict):
         lo, hi = ctx["knot_lo"], ctx["knot_hi"]
         knots = torch.clamp(mean.detach(), lo, hi).clone()
-        opt = torch.optim.Adam([knots], lr=self.learning_rate)
+        moments = (torch.zeros_like(knots), torch.zeros_like(knots))
         forward_mode = self.uncertainty == "particles" and not (self.risk and self.particles > 1)
-        for _ in range(self.gradient_steps):
+        for step in range(1, self.gradient_steps + 1):
             if forward_mode:
-                knots.grad = self._evaluate_with_grad(knots.unsqueeze(-2), ctx)[1].squeeze(-2)
+                grad = self._evaluate_with_grad(knots.unsqueeze(-2), ctx)[1].squeeze(-2)
             else:  # moments, or the risk term: autograd through the rollout
                 with torch.enable_grad():
                     leaf = knots.detach().requires_grad_(True)
                     self._evaluate(leaf.unsqueeze(-2), ctx).sum().backward()
-                knots.grad = leaf.grad
-            opt.step()
+                grad = leaf.grad
+            _adam_step(knots, grad, moments, step, self.learning_rate)
             knots.copy_(torch.clamp(knots, lo, hi))
         final = self._evaluate(knots.unsqueeze(-2), ctx).squeeze(-1)
         return knots, final
@@ -587,6 +587,19 @@ class PMPC(TensorDictModuleBase):
         tensordict.set(self.plan_key, plan.to(torch.float32))
         tensordict.set(self.has_plan_key, torch.ones(*batch, 1, dtype=torch.bool))
         return tensordict
+
+
+def _adam_step(param, grad, moments, step: int, lr: float, betas=(0.9, 0.999), eps=1e-8) -> None:
+    """One step of ``torch.optim.Adam`` (its defaults; the single-tensor update it takes on
+    CPU), op for op, so the same floats: without the optimizer's per-step bookkeeping, which on
+    a decision of K numbers costs more than the update (about 0.15 ms a step)."""
+    exp_avg, exp_avg_sq = moments
+    beta1, beta2 = betas
+    exp_avg.lerp_(grad, 1 - beta1)
+    exp_avg_sq.mul_(beta2).addcmul_(grad, grad, value=1 - beta2)
+    step_size = lr / (1 - beta1 ** float(step))
+    denom = (exp_avg_sq.sqrt() / (1 - beta2 ** float(step)) ** 0.5).add_(eps)
+    param.addcdiv_(exp_avg, denom, value=-step_size)
 
 
 def _interpolation(knots: int, horizon: int) -> tuple[torch.Tensor, list[int]]:
