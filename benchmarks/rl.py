@@ -44,7 +44,9 @@ per-trial metrics, the overrides it ran with, the commit), and a run found there
 algorithm, task, seed and overrides is not run again: the model-free runs, most of the
 benchmark's time, accumulate across machines that keep no ``benchmarks/out`` (commit the file).
 The MBRL runs are always run here (minutes), since the distillation needs their run
-directories. ``--store ''`` keeps nothing. ``--quick``
+directories. ``--store ''`` keeps nothing. ``--model-free-only`` runs the PPO and SAC runs
+that the store lacks and stops (they do not depend on the world model, so they can run before
+the MBRL recipe is final). ``--quick``
 (Z-lift only, one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 2 trials, PPO and
 SAC 6 s each (SAC with minibatches of 16 steps), one DAgger round, one evaluation trial, 1 s at
 100 Hz) runs in ``benchmarks/out/rl_quick``. The last line of output is one JSON object.
@@ -332,6 +334,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--no-100hz", action="store_true", help="evaluate at 10 Hz only")
     p.add_argument("--out", default=None)
+    p.add_argument("--model-free-only", action="store_true",
+                   help="only the PPO/SAC runs the store lacks, then stop")  # fmt: skip
     p.add_argument("--store", default=None,
                    help="finished PPO/SAC runs kept across machines (default "
                         "docs/data/rl_runs.json; --quick: none; '' for none)")  # fmt: skip
@@ -363,6 +367,20 @@ def main(argv: list[str] | None = None) -> dict:
     store_path = args.store if args.store is not None else ("" if q else STORE)
     store = RunStore(store_path) if store_path else None
     stored = {k for k, j in enumerate(jobs) if store and j[0] != "mbrl" and store.get(j)}
+    if args.model_free_only:
+        if not store:
+            p.error("--model-free-only keeps its runs in --store: give one")
+        jobs = [j for k, j in enumerate(jobs) if j[0] != "mbrl" and k not in stored]
+        with ProcessPoolExecutor(max_workers=args.workers) as pool:
+            futures = {pool.submit(_train, j): j for j in jobs}
+            for n, f in enumerate(as_completed(futures), 1):
+                store.put(futures[f], f.result())
+                j = futures[f]
+                print(f"[rl] {j[0]} {j[1]} seed {j[2]}: stored ({n} of {len(jobs)})", flush=True)
+        summary = {"ran": len(jobs), "stored_runs": len(store.runs), "store": store_path,
+                   "wall_s": round(time.time() - start, 1)}  # fmt: skip
+        print(json.dumps(summary))
+        return summary
     # one pool for every stage: its workers import torch, torchrl and MuJoCo once
     with ProcessPoolExecutor(max_workers=args.workers) as pool:
         futures = {pool.submit(_train, j): k for k, j in enumerate(jobs) if k not in stored}
