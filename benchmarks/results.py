@@ -145,7 +145,23 @@ def collect(out: Path, data: Path) -> dict:
     found.update(collect_dynamic(out, data))
     found.update(collect_dynamic_comparison(out, data))
     found.update(collect_ablations(out, data))
+    found.update(collect_rl(out, data))
     return found
+
+
+def collect_rl(out: Path, data: Path) -> dict:
+    """``benchmarks/out/rl/rl.json`` (the full run's summary and its evaluations) ->
+    ``docs/data/bench/rl.json``. The runs' learning curves are in ``docs/data/rl_runs.json``,
+    which ``benchmarks/rl.py`` writes itself as each run finishes."""
+    src = out / "rl" / "rl.json"
+    if not src.exists():
+        return {}
+    result = json.loads(src.read_text())
+    record = {"command": "python benchmarks/rl.py", "machine": machine(),
+              "date": datetime.date.today().isoformat(), "result": result}  # fmt: skip
+    (data / "bench").mkdir(parents=True, exist_ok=True)
+    (data / "bench" / "rl.json").write_text(json.dumps(record, indent=1))
+    return {"rl": True}
 
 
 def collect_ablations(out: Path, data: Path) -> dict:
@@ -887,6 +903,68 @@ def render_model(data: Path) -> str:
     return "\n".join(lines)
 
 
+def render_rl(data: Path, docs: Path | None = None) -> str:
+    """Model-free RL against MBRL and the distilled policy against its planner, from
+    ``bench/rl.json``; the learning curves (``docs/rl_curves.png``) from ``rl_runs.json``."""
+    import rl
+
+    rec = json.loads((data / "bench" / "rl.json").read_text())
+    res = rec["result"]
+    algos = res.get("algos", ["ppo"])
+    lines = [f"`{rec['command']}`, {rec['machine']}, {rec['date']}: {res['seeds']} seeds, "
+             f"MBRL {res['mbrl_trials']} trials, "
+             + ", ".join(f"{a.upper()} {res[f'{a}_budget_s']:g} s" for a in algos)
+             + f" of interaction per run, {res['trial_s']:g} s trials.", "",
+             "| motion | algorithm | time to first 25 s (s) | final duration (s) | final F* (N) "
+             "| F* settled after (s) | trials (lost) | MBRL advantage |",
+             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+    for row in res["motions"]:
+        m = row["motion"]
+        lines.append(f"| {m} | MBRL | {_num(row['mbrl_time_to_25s'])} | "
+                     f"{_num(row['mbrl_final_duration'])} | {_num(row['mbrl_final_force'])} "
+                     f"| - | {res['mbrl_trials']} | - |")  # fmt: skip
+        for a in algos:
+            adv = row.get(f"mbrl_advantage_{a}")
+            lines.append(
+                f"| {m} | {a.upper()} | {_num(row[f'{a}_time_to_25s'])} | "
+                f"{_num(row[f'{a}_final_duration'])} | {_num(row[f'{a}_final_force'])} | "
+                f"{_num(row[f'{a}_force_settled_s'])} | {row[f'{a}_trials']} "
+                f"({row[f'{a}_lost_trials']}) | " + (f"{adv:g}x |" if adv is not None else "- |")
+            )
+    lines += ["", "Medians over seeds; final = mean of a run's last 3 trials; trials: the median "
+              "run's count, lost: over all seeds; MBRL advantage: the algorithm's time to the "
+              "first 25 s grasp over MBRL's.", "",
+              "| motion | rate | distilled: duration (s) / F* (N) / slip (mm) | "
+              "planner: duration (s) / F* (N) / slip (mm) |", "|---|---|---|---|"]  # fmt: skip
+    for row in res["motions"]:
+        lines.append(
+            f"| {row['motion']} | 10 Hz | {_num(row['distilled_final_duration'])} / "
+            f"{_num(row['distilled_force'])} / {row['distilled_max_slip_mm']} | "
+            f"{_num(row['planner_final_duration'])} / {_num(row['planner_force'])} / "
+            f"{row['planner_max_slip_mm']} |"
+        )
+        hz = row.get("at_100hz")
+        if hz:
+            lines.append(
+                f"| {row['motion']} | 100 Hz | {_num(hz['distilled_duration'])} / "
+                f"{_num(hz['distilled_force'])} / {hz['distilled_max_slip_mm']} | "
+                f"{_num(hz['planner_duration'])} / {_num(hz['planner_force'])} / "
+                f"{hz['planner_max_slip_mm']} |"
+            )
+    lines += ["", f"Latency on one core (p50 / p99, ms): distilled as deployed (numpy) "
+              f"{res['deployed_p50_ms']} / {res['deployed_p99_ms']} (target p99 <= 0.2), as "
+              f"the env's `TensorDictModule` {res['distilled_p50_ms']} / "
+              f"{res['distilled_p99_ms']}, its planner {res['planner_p50_ms']} / "
+              f"{res['planner_p99_ms']}."]  # fmt: skip
+    runs_path = data / "rl_runs.json"
+    if docs is not None and runs_path.exists():
+        stored = json.loads(runs_path.read_text())["runs"]
+        tasks = {m: t for m, t in rl.TASKS.items() if any(r["task"] == t for r in stored)}
+        rl.plot_curves(stored, str(docs / "rl_curves.png"), tasks)
+        lines += ["", "![learning curves: MBRL, PPO, SAC](rl_curves.png)"]
+    return "\n".join(lines)
+
+
 def render_planner(data: Path) -> str:
     res, src = _bench(data, "planner")
     return "\n".join([
@@ -1135,6 +1213,7 @@ def render(data: Path, results: Path) -> list[str]:
         "fixed_force_slip": lambda: render_fixed_force_slip(data),
         "dynamic_comparison": lambda: render_dynamic_comparison(data, results.parent),
         "ablations": lambda: render_ablations(data),
+        "rl": lambda: render_rl(data, results.parent),
     }
     needs = {"study": "study_runs.json", "study_before_after": "study_runs_before.json",
              "comparison": "comparison_runs.json",
@@ -1142,7 +1221,7 @@ def render(data: Path, results: Path) -> list[str]:
              "fixed_force_creep": "fixed_force_creep.json",
              "fixed_force_slip": "fixed_force_slip.json",
              "dynamic_comparison": "dynamic_comparison_runs.json",
-             "ablations": "ablation_runs.json"}  # fmt: skip
+             "ablations": "ablation_runs.json", "rl": "bench/rl.json"}  # fmt: skip
     bench = ("sim_speed", "mass_estimate", "model", "planner", "learning", "slip_signal")
     needs.update({k: f"bench/{k}.json" for k in bench})
     needs["speed"] = "bench/before_after.json"

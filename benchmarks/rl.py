@@ -44,12 +44,14 @@ per-trial metrics, the overrides it ran with, the commit), and a run found there
 algorithm, task, seed and overrides is not run again: the model-free runs, most of the
 benchmark's time, accumulate across machines that keep no ``benchmarks/out`` (commit the file).
 The MBRL runs are always run here (minutes), since the distillation needs their run
-directories. ``--store ''`` keeps nothing. ``--model-free-only`` runs the PPO and SAC runs
-that the store lacks and stops (they do not depend on the world model, so they can run before
-the MBRL recipe is final). ``--quick``
-(Z-lift only, one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 2 trials, PPO and
-SAC 6 s each (SAC with minibatches of 16 steps), one DAgger round, one evaluation trial, 1 s at
-100 Hz) runs in ``benchmarks/out/rl_quick``. The last line of output is one JSON object.
+directories; they are written to the store too (each replacing its earlier entry), so that it
+holds every learning curve of the benchmark (``results.py`` draws them from it). ``--store ''``
+keeps nothing. ``--model-free-only`` runs the PPO and SAC runs that the store lacks and stops
+(they do not depend on the world model, so they can run before the MBRL recipe is final).
+``--quick`` (Z-lift only, one seed, 3 s trials: "25 s" reads "the whole 3 s trial", MBRL 2
+trials, PPO and SAC 6 s each (SAC with minibatches of 16 steps), one DAgger round, one
+evaluation trial, 1 s at 100 Hz) runs in ``benchmarks/out/rl_quick``. The last line of output
+is one JSON object.
 """
 
 from __future__ import annotations
@@ -62,6 +64,7 @@ import statistics
 import subprocess
 import sys
 import time
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 
 os.environ.setdefault("MUJOCO_GL", "disable")
@@ -304,7 +307,8 @@ def plot_curves(runs: list[dict], path: str, tasks: dict[str, str] = TASKS) -> N
                     idx = np.searchsorted(t, grid, side="right") - 1
                     curves.append(np.where(idx >= 0, v[idx.clip(0)], np.nan))
                 c = np.array(curves)
-                with np.errstate(all="ignore"):
+                with np.errstate(all="ignore"), warnings.catch_warnings():
+                    warnings.simplefilter("ignore", RuntimeWarning)  # before a run's first trial
                     q1, med, q3 = np.nanpercentile(c, [25, 50, 75], axis=0)
                 ax.plot(grid, med, "-", color=colors[algo], lw=2, label=f"{algo} (median)")
                 ax.fill_between(grid, q1, q3, color=colors[algo], alpha=0.15)
@@ -388,7 +392,7 @@ def main(argv: list[str] | None = None) -> dict:
         for f in as_completed(futures):
             k = futures[f]
             done[k] = f.result()
-            if store and jobs[k][0] != "mbrl":
+            if store:
                 store.put(jobs[k], done[k])
             print(f"[rl] {jobs[k][0]} {jobs[k][1]} seed {jobs[k][2]}: {len(done[k]['metrics'])} "
                   f"trials, {done[k]['wall_s']} s wall ({len(done)} of {len(jobs)} runs)",

@@ -406,3 +406,40 @@ def test_ablations_run_the_taxel_arm_on_the_dynamic_tier_only(tmp_path, monkeypa
     )
     ablations.main(["--variants", "no_energy,taxels", "--out", str(tmp_path / "ablations")])
     assert calls == [("default", "no_energy"), ("dynamic", "no_energy"), ("dynamic", "taxels")]
+
+
+def test_rl_record_and_curves_render_from_docs_data(tmp_path):
+    """The full rl.py run's summary is collected into bench/rl.json, and the section renders its
+    figures per motion and algorithm, and the learning curves from the run store."""
+    results, rl = load("results"), load("rl")
+    out, data, docs = tmp_path / "out", tmp_path / "data", tmp_path / "docs"
+    docs.mkdir()
+    row_ = {"motion": "z_lift", "seeds": 3, "mbrl_time_to_25s": 28.2, "mbrl_final_duration": 25.0,
+            "mbrl_final_force": 7.1, "ppo_time_to_25s": 25.0, "ppo_final_duration": 24.1,
+            "ppo_final_force": 6.4, "ppo_force_settled_s": 317.0, "ppo_trials": 100,
+            "ppo_lost_trials": 5, "mbrl_advantage_ppo": 0.9,
+            "distilled_final_duration": 25.0, "planner_final_duration": 25.0,
+            "distilled_force": 6.8, "planner_force": 6.9, "distilled_max_slip_mm": 0.23,
+            "planner_max_slip_mm": 0.24,
+            "at_100hz": {"distilled_duration": 25.0, "distilled_force": 7.1,
+                         "distilled_max_slip_mm": 0.43, "planner_duration": 24.0,
+                         "planner_force": 8.2, "planner_max_slip_mm": 0.75}}  # fmt: skip
+    summary = {"motions": [row_], "deployed_p50_ms": 0.02, "deployed_p99_ms": 0.09,
+               "distilled_p50_ms": 0.3, "distilled_p99_ms": 0.7, "planner_p50_ms": 3.0,
+               "planner_p99_ms": 3.6, "seeds": 3, "mbrl_trials": 10, "algos": ["ppo"],
+               "ppo_budget_s": 2500.0, "sac_budget_s": 2500.0, "trial_s": 25.0}  # fmt: skip
+    (out / "rl").mkdir(parents=True)
+    (out / "rl" / "rl.json").write_text(json.dumps({**summary, "evals": []}))
+    assert results.collect_rl(out, data) == {"rl": True}
+    assert results.collect_rl(tmp_path / "none", data) == {}  # nothing to collect: kept
+    store = rl.RunStore(str(data / "rl_runs.json"))
+    for algo, force in (("mbrl", 7.0), ("ppo", 6.0)):
+        store.put((algo, "zlift_900g", 0, "o", []), {"target": 25.0, "wall_s": 1.0, "metrics": [
+            {"trial": k, "held": True, "grasp_duration": 25.0, "interaction_time": 25.0 * (k + 1),
+             "mean_force": force} for k in range(3)]})  # fmt: skip
+    text = results.render_rl(data, docs)
+    assert "| z_lift | MBRL | 28.2 | 25.0 | 7.1 | - | 10 | - |" in text
+    assert "| z_lift | PPO | 25.0 | 24.1 | 6.4 | 317.0 | 100 (5) | 0.9x |" in text
+    assert "| z_lift | 100 Hz | 25.0 / 7.1 / 0.43 | 24.0 / 8.2 / 0.75 |" in text
+    assert "0.02 / 0.09 (target p99 <= 0.2)" in text
+    assert (docs / "rl_curves.png").stat().st_size > 10_000
