@@ -31,6 +31,7 @@ import re
 import statistics
 import subprocess
 import sys
+import warnings
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -295,46 +296,59 @@ def _planner_text(settings: dict | None) -> str:
             f"(top {settings['elites']}), {settings['particles']} particles")  # fmt: skip
 
 
-def _subset_spread(runs: list[list[dict]], k: int, q: float = 0.95) -> dict:
-    """The 1 - ``q`` (``"lo"``) and ``q`` (``"hi"``) quantiles of the statistics this section
-    compares, over the subsets of ``k`` of ``runs`` (all of them, or 20000 drawn with a fixed
-    seed where there are more): the spread a ``k``-seed study of the same code has."""
-    import itertools
-
+def _bootstrap(runs: list[list[dict]], draws: int, seed: int) -> dict:
+    """The statistics this section compares, over ``draws`` resamples (with replacement) of
+    ``runs``, as arrays: median time to 25 s (never: inf), median final mass error, median final
+    force, share of runs reaching 25 s, share of learned trials lost."""
     import numpy as np
 
-    n = len(runs)
-    if math.comb(n, k) <= 20000:
-        subsets = list(itertools.combinations(range(n), k))
-    else:
-        g = np.random.default_rng(0)
-        subsets = [tuple(g.choice(n, k, replace=False)) for _ in range(20000)]
-    per_run = [_study_stats([rows]) for rows in runs]  # each run's figures, once
-    med_t, med_e, reach, lost = [], [], [], []
-    for sub in subsets:
-        times = [per_run[i]["time"][0] for i in sub]
-        errs = [e for i in sub for e in per_run[i]["err"]]
-        med_t.append(statistics.median(times))
-        if errs:
-            med_e.append(statistics.median(errs))
-        reach.append(sum(t < math.inf for t in times) / k)
-        learned = sum(per_run[i]["learned"] for i in sub)
-        lost.append(sum(per_run[i]["lost"] for i in sub) / max(learned, 1))
-    out = {}
-    for side, pct in (("lo", 100 * (1 - q)), ("hi", 100 * q)):
-        out[side] = {"time": float(np.percentile(med_t, pct)),
-                     "err": float(np.percentile(med_e, pct)),
-                     "reached": float(np.percentile(reach, 100 - pct)),
-                     "lost": float(np.percentile(lost, pct))}  # fmt: skip
-    return out
+    per_run = [_study_stats([rows]) for rows in runs]
+    t = np.array([p["time"][0] for p in per_run], dtype=float)
+    e = np.array([p["err"][0] if p["err"] else np.nan for p in per_run], dtype=float)
+    learned = np.array([p["learned"] for p in per_run], dtype=float)
+    lost = np.array([p["lost"] for p in per_run], dtype=float)
+    force = np.array([p["force"][0] for p in per_run], dtype=float)
+    idx = np.random.default_rng(seed).integers(0, len(runs), (draws, len(runs)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # a resample without any mass error
+        err = np.nanmedian(e[idx], axis=1)
+    return {"time": np.median(t[idx], axis=1), "err": err, "force": np.median(force[idx], axis=1),
+            "reached": np.isfinite(t[idx]).mean(axis=1),
+            "lost": lost[idx].sum(1) / np.maximum(learned[idx].sum(1), 1)}  # fmt: skip
+
+
+def _worse_beyond_spread(now: list[list[dict]], before: list[list[dict]], q: float = 0.95,
+                         draws: int = 4000) -> tuple[list[str], dict]:  # fmt: skip
+    """Which statistics of ``now`` are worse than ``before``'s beyond both studies' seed spread:
+    where at least ``q`` of the differences between independent resamples of the two (each
+    of its own seeds, with replacement) are worse (a longer median time to 25 s, a larger
+    median mass error, a larger median final force: the grasp the study learns is the lightest
+    that holds, a smaller share of runs reaching 25 s, a larger share of learned trials lost).
+    Also the 5-95% range of ``before``'s medians over its resamples."""
+    import numpy as np
+
+    a, b = _bootstrap(now, draws, 1), _bootstrap(before, draws, 0)
+    big = 1e9  # a median that never reached 25 s, for the differences
+    diffs = {"time": np.minimum(a["time"], big) - np.minimum(b["time"], big),
+             "mass error": a["err"] - b["err"],
+             "force": a["force"] - b["force"],
+             "runs reaching 25 s": b["reached"] - a["reached"],
+             "lost trials": a["lost"] - b["lost"]}  # fmt: skip
+    why = [k for k, d in diffs.items()
+           if np.isfinite(d).any() and np.nanquantile(d, 1 - q) > 1e-12]  # fmt: skip
+    spread = {side: {"time": float(np.percentile(b["time"], pct)),
+                     "err": float(np.nanpercentile(b["err"], pct))}
+              for side, pct in (("lo", 5), ("hi", 95))}  # fmt: skip
+    return why, spread
 
 
 def render_study_before_after(data: Path) -> str:
     """The study on this code beside the study on the code before the planner's budget and
-    rollout change (``study_runs_before.json``), per pair. A pair is worse beyond the earlier
-    study's seed spread where this code's median time to 25 s, median final mass error or share
-    of lost learned trials lies above what 95% of the earlier study's subsets of as many seeds
-    give, or its share of runs reaching 25 s below what 95% of them give."""
+    rollout change (``study_runs_before.json``), per pair. A pair is worse beyond the seed
+    spread where, over independent resamples of the two studies' seeds, 95% of the differences
+    put this code's median time to 25 s, median final mass error, median final force or share
+    of lost learned trials above the earlier study's, or its share of runs reaching 25 s
+    below."""
     now = json.loads((data / "study_runs.json").read_text())
     before = json.loads((data / "study_runs_before.json").read_text())
     seeds_now = max(len(r) for r in now["runs"].values())
@@ -346,8 +360,8 @@ def render_study_before_after(data: Path) -> str:
     lines = [f"This code ({_planner_text(now.get('planner'))}, {seeds_now} seeds per pair) beside "
              f"the study before it ({_planner_text(before.get('planner'))}, {seeds_before} seeds "
              f"per pair, and its first {seeds_now} seeds: the same seeds). Medians over seeds; "
-             "in brackets, the 5-95% range of the earlier study's median over its subsets of "
-             f"{seeds_now} seeds.", "",
+             "in brackets, the 5-95% range of the earlier study's median over resamples of its "
+             "seeds (with replacement).", "",
              "| pair | time to 25 s (s): before [range] / same seeds / now | final mass error: "
              "before [range] / now | final force (N): before (IQR) / now | lost learned trials: "
              "before / now | worse beyond the spread |",
@@ -361,30 +375,21 @@ def render_study_before_after(data: Path) -> str:
         b, n = _study_stats(runs_b), _study_stats(now["runs"][task])
         k = len(now["runs"][task])
         same = _study_stats(runs_b[:k])
-        spread = _subset_spread(runs_b, k)
+        why, spread = _worse_beyond_spread(now["runs"][task], runs_b)
         hi, lo = spread["hi"], spread["lo"]
-        med_t = statistics.median(n["time"])
-        why = []
-        if med_t > hi["time"] + 1e-9:
-            why.append("time")
-        if n["err"] and statistics.median(n["err"]) > hi["err"] + 1e-12:
-            why.append("mass error")
-        if sum(t < math.inf for t in n["time"]) / k < hi["reached"] - 1e-12:
-            why.append("runs reaching 25 s")
-        if n["lost"] / max(n["learned"], 1) > hi["lost"] + 1e-12:
-            why.append("lost trials")
         if why:
             worse.append(task)
         lines.append(
             f"| {task} | {fmt_t(statistics.median(b['time']))} [{fmt_t(lo['time'])}-"
-            f"{fmt_t(hi['time'])}] / {fmt_t(statistics.median(same['time']))} / {fmt_t(med_t)} "
+            f"{fmt_t(hi['time'])}] / {fmt_t(statistics.median(same['time']))} / "
+            f"{fmt_t(statistics.median(n['time']))} "
             f"| {statistics.median(b['err']):.1%} [{lo['err']:.1%}-{hi['err']:.1%}] / "
             f"{statistics.median(n['err']):.1%} | {statistics.median(b['force']):.2f} "
             f"({_q(b['force'], 25):.2f}-{_q(b['force'], 75):.2f}) / "
             f"{statistics.median(n['force']):.2f} | {b['lost']}/{b['learned']} / "
             f"{n['lost']}/{n['learned']} | {', '.join(why) if why else 'no'} |"
         )
-    lines += ["", f"- Pairs worse beyond the earlier study's seed spread: {len(worse)} of "
+    lines += ["", f"- Pairs worse beyond the seed spread: {len(worse)} of "
               f"{pairs}" + (f" ({', '.join(worse)})." if worse else ".")]  # fmt: skip
     return "\n".join(lines)
 

@@ -126,9 +126,10 @@ def test_fixture_runs_regenerate_the_tables(tmp_path):
 
 
 def test_study_before_after_flags_pairs_worse_beyond_the_earlier_spread(tmp_path):
-    """Per pair, this code's study beside an earlier one: a pair is worse where its median time
-    to 25 s, median mass error or share of lost learned trials lies above what 95% of the
-    earlier study's subsets of as many seeds give (or its share of runs reaching 25 s below)."""
+    """Per pair, this code's study beside an earlier one: a pair is worse where 95% of the
+    differences between resamples of the two studies' seeds put its median time to 25 s, median
+    mass error or share of lost learned trials above the earlier study's (or its share of runs
+    reaching 25 s below); a difference that seed noise explains is not."""
     results = load("results")
 
     def run(t_first: float, err: float, lost: bool = False) -> list[dict]:
@@ -155,14 +156,27 @@ def test_study_before_after_flags_pairs_worse_beyond_the_earlier_spread(tmp_path
     text = results.render_study_before_after(data)
     assert "CEM 16 x 2 (top 4), 8 particles, 2 seeds per pair" in text
     assert "CEM 64 x 4 (top 8), 8 particles, 4 seeds per pair" in text
-    # before: times 28/30/32/34, median 31.0; the medians of its 6 two-seed subsets are
-    # 29/30/31/31/32/33 (5-95%: 29.25-32.75), of the errors 1.5/2/2.5/2.5/3/3.5% (1.6-3.4%);
-    # seeds 0-1 alone: 29.0; now 30.0 and 2.5%, inside
-    assert "| zlift_900g | 31.0 [29.2-32.8] / 29.0 / 30.0 | 2.5% [1.6%-3.4%] / 2.5% |" in text
-    assert "| 0/8 / 0/4 | no |" in text
-    # now 41.0 > 32.75, and 1 of 4 learned trials lost where no subset lost any
-    assert "| 0/8 / 1/4 | time, lost trials |" in text
-    assert "worse beyond the earlier study's seed spread: 1 of 2 (xzcircle_900g)." in text
+    # before: times 28/30/32/34 (median 31.0), errors 1-4%; seeds 0-1 alone: 29.0
+    rows = {ln.split(" | ")[0][2:]: ln for ln in text.splitlines() if ln.startswith("| ")}
+    zl, xz = rows["zlift_900g"], rows["xzcircle_900g"]
+    assert zl.startswith("| zlift_900g | 31.0 [") and "] / 29.0 / 30.0 | 2.5% [" in zl
+    lo, hi = (float(x) for x in zl.split("[")[1].split("]")[0].split("-"))
+    assert 28.0 <= lo < 31.0 < hi <= 34.0  # the median's resampling range, inside the data
+    # now 30.0 and 2.5%: inside the spread of both studies
+    assert zl.endswith("| 0/8 / 0/4 | no |")
+    # now 41.0 against 28-34 in every resample: worse; 1 lost of 4 learned trials in 2 runs is
+    # not (a resample of the two runs without the lost one, a quarter of them, loses none)
+    assert xz.endswith("| 0/8 / 1/4 | time |")
+    assert "worse beyond the seed spread: 1 of 2 (xzcircle_900g)." in text
+    # a pair of the same runs is never worse than itself, whatever its losses
+    (data / "study_runs.json").write_text(json.dumps({"planner": planner, "runs": before}))
+    assert "worse beyond the seed spread: 0 of 2." in results.render_study_before_after(data)
+    # the same times and errors at a firmer final grasp (12 N against 8 N): worse by its force
+    firm = [[{**r, "mean_force": 12.0} for r in rows] for rows in before["zlift_900g"]]
+    (data / "study_runs.json").write_text(json.dumps(
+        {"planner": planner, "runs": {**before, "zlift_900g": firm}}))  # fmt: skip
+    text = results.render_study_before_after(data)
+    assert "| 8.00 (8.00-8.00) / 12.00 | 0/8 / 0/8 | force |" in text
 
 
 def test_committed_results_match_the_committed_data(tmp_path):
