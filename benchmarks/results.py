@@ -342,23 +342,28 @@ def _worse_beyond_spread(now: list[list[dict]], before: list[list[dict]], q: flo
     return why, spread
 
 
-def render_study_before_after(data: Path) -> str:
+STUDY_LABELS = ("This code", "the study before it")
+
+
+def render_study_before_after(data: Path, now_file: str = "study_runs.json",
+                              before_file: str = "study_runs_before.json",
+                              labels: tuple[str, str] = STUDY_LABELS) -> str:  # fmt: skip
     """The study on this code beside the study on the code before the planner's budget and
     rollout change (``study_runs_before.json``), per pair. A pair is worse beyond the seed
     spread where, over independent resamples of the two studies' seeds, 95% of the differences
     put this code's median time to 25 s, median final mass error, median final force or share
     of lost learned trials above the earlier study's, or its share of runs reaching 25 s
     below."""
-    now = json.loads((data / "study_runs.json").read_text())
-    before = json.loads((data / "study_runs_before.json").read_text())
+    now = json.loads((data / now_file).read_text())
+    before = json.loads((data / before_file).read_text())
     seeds_now = max(len(r) for r in now["runs"].values())
     seeds_before = max(len(r) for r in before["runs"].values())
 
     def fmt_t(x: float) -> str:
         return "never" if math.isinf(x) else f"{x:.1f}"
 
-    lines = [f"This code ({_planner_text(now.get('planner'))}, {seeds_now} seeds per pair) beside "
-             f"the study before it ({_planner_text(before.get('planner'))}, {seeds_before} seeds "
+    lines = [f"{labels[0]} ({_planner_text(now.get('planner'))}, {seeds_now} seeds per pair) "
+             f"beside {labels[1]} ({_planner_text(before.get('planner'))}, {seeds_before} seeds "
              f"per pair, and its first {seeds_now} seeds: the same seeds). Medians over seeds; "
              "in brackets, the 5-95% range of the earlier study's median over resamples of its "
              "seeds (with replacement).", "",
