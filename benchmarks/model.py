@@ -12,12 +12,14 @@ and test. One thread.
 * ``mm_vs_mc_rel_err``: largest relative error (norm) of the 10-step moment-matched mean and
   covariance against 1e5 Monte Carlo rollouts of the same predictive distribution (M = 256),
   ``*_by_step`` at each step (step 1 is exact up to Monte Carlo noise: what grows after it is
-  the Gaussian closure); ``default_mm_vs_mc_rel_err`` the same at the recipes' M.
+  the Gaussian closure); ``default_mm_vs_mc_rel_err`` the same for the recipes' model (its M
+  and spectral construction).
 * ``exact_gp_rmse_ratio`` (ours / exact GP, test RMSE in standardised units) and
   ``exact_gp_predict_speedup`` (exact GP predict time / ours, B = 1, timed in back-to-back
   pairs, the median ratio) for the largest M (``exact_gp_m``;
   every M in ``exact_gp_by_m``); ``default_rmse_ratio`` / ``default_predict_speedup`` the same
-  at the recipes' M (recipes/model/fourier.yaml), the ratio averaged over ``seeds`` frequency
+  at the recipes' M (recipes/model/fourier.yaml; the RMSE ratio and ``default_coverage95`` of
+  its spectral construction, ``default_variant``), the ratio averaged over ``seeds`` frequency
   draws: one test split of four trials makes a single draw's RMSE vary by +-15% (measured, iid
   M = 128: 0.64 .. 0.94), more than the differences between M = 128 and 512. The exact GP is
   gpytorch's (``pip install -e '.[bench]'``) or, without it, a float64 Cholesky GP (ARD RBF per
@@ -235,12 +237,29 @@ VARIANTS = {
 }
 
 
-def _recipe_m() -> int:
+def _recipe() -> dict:
     import yaml
 
     root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
     with open(os.path.join(root, "recipes", "model", "fourier.yaml")) as fh:
-        return int(yaml.safe_load(fh)["num_features"])
+        return yaml.safe_load(fh)
+
+
+def _recipe_m() -> int:
+    return int(_recipe()["num_features"])
+
+
+def _recipe_variant() -> str:
+    """The name in ``VARIANTS`` of the recipes' model (spectral points, SSGP, calibration)."""
+    rec = _recipe()
+    want = {"spectral": rec.get("spectral", "iid"),
+            "learn_frequencies": bool(rec.get("learn_frequencies", False)),
+            "calibration_folds": int(rec.get("calibration_folds", 0))}  # fmt: skip
+    base = {"spectral": "iid", "learn_frequencies": False, "calibration_folds": 0}
+    for name, opts in VARIANTS.items():
+        if {**base, **opts} == want:
+            return name
+    raise ValueError(f"recipes/model/fourier.yaml: no benchmark variant builds {want}")
 
 
 def _paired_speedup(slow, fast, repeats: int) -> float:
@@ -359,9 +378,14 @@ def main(argv: list[str] | None = None) -> dict:
     n_mc = 20000 if args.quick else 100000
     mm_steps = _mm_vs_mc(base, test, n_mc)
     mm_err = max(mm_steps)
-    mm_default = _mm_vs_mc(models[default_m], test, n_mc)
+    # the recipes' own model (its M and spectral construction, frequency seed 0)
+    variant = _recipe_variant()
+    recipe_model = FourierGaussianModel(num_features=default_m, seed=0, **VARIANTS[variant])
+    recipe_model.fit(train, iterations=iters)
+    mm_default = _mm_vs_mc(recipe_model, test, n_mc)
     print(f"moment matching vs Monte Carlo, 10 steps: largest relative error {mm_err:.4f} "
-          f"(by step {mm_steps}); at M = {default_m}: {max(mm_default):.4f}")  # fmt: skip
+          f"(by step {mm_steps}); the recipes' model (M = {default_m}, {variant}): "
+          f"{max(mm_default):.4f}")  # fmt: skip
 
     variants = _variants(train, test, default_m, seeds, iters)
 
@@ -386,6 +410,9 @@ def main(argv: list[str] | None = None) -> dict:
         }
         for m in sizes
     }
+    recipe_speedup = _paired_speedup(
+        gp_predict, lambda: recipe_model.predict(x1, u1), 3 if args.quick else 7
+    )
     top = sizes[-1]  # the headline comparison: the largest model
     summary = {
         "update_us": update_us,
@@ -402,10 +429,11 @@ def main(argv: list[str] | None = None) -> dict:
         "exact_gp_predict_speedup": by_m[top]["predict_speedup"],
         "exact_gp_m": top,
         "default_m": default_m,
-        "default_rmse_ratio": variants["iid"]["rmse_ratio"],
-        "default_rmse_ratio_seed0": by_m[default_m]["rmse_ratio"],
-        "default_predict_speedup": by_m[default_m]["predict_speedup"],
-        "default_coverage95": variants["iid"]["coverage95"],
+        "default_variant": variant,
+        "default_rmse_ratio": variants[variant]["rmse_ratio"],
+        "default_rmse_ratio_seed0": round(_rmse_nll(recipe_model, test)[0] / gp["rmse"], 3),
+        "default_predict_speedup": recipe_speedup,
+        "default_coverage95": variants[variant]["coverage95"],
         "seeds": list(seeds),
         "variants": variants,
         "exact_gp_by_m": by_m,

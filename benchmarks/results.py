@@ -695,7 +695,7 @@ HEADLINES = {
     "model": [("exact GP RMSE ratio (ours / GP)", "exact_gp_rmse_ratio", "<= 1.1"),
               ("exact GP predict speed-up", "exact_gp_predict_speedup", ">= 20"),
               ("moment matching vs Monte Carlo", "mm_vs_mc_rel_err", "< 0.05"),
-              ("recipes' M: RMSE ratio, mean over frequency seeds", "default_rmse_ratio",
+              ("recipes' model: RMSE ratio, mean over frequency seeds", "default_rmse_ratio",
                "<= 1.1")],
     "planner": [("CEM p50 / p99 (ms)", ("cem_p50_ms", "cem_p99_ms"), ""),
                 ("gradient p50 / p99 (ms)", ("gradient_p50_ms", "gradient_p99_ms"), ""),
@@ -895,8 +895,9 @@ def render_model(data: Path) -> str:
               f"{res['mm_vs_mc_rel_err']:.1%} (target 5%)."]  # fmt: skip
     if "mm_vs_mc_rel_err_by_step" in res:
         steps = ", ".join(f"{e:.1%}" for e in res["mm_vs_mc_rel_err_by_step"])
-        lines[-1] += (f" By step: {steps}; at the recipes' M = {res['default_m']}: "
-                      f"{res['default_mm_vs_mc_rel_err']:.1%}.")  # fmt: skip
+        variant = res.get("default_variant", "iid")  # records before it: the iid default
+        lines[-1] += (f" By step: {steps}; the recipes' model (M = {res['default_m']}, "
+                      f"{variant}): {res['default_mm_vs_mc_rel_err']:.1%}.")  # fmt: skip
     variants = res.get("variants")
     if variants:
         seeds = len(res.get("seeds", []))

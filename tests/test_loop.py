@@ -87,7 +87,8 @@ def test_env_level_errors_come_before_anything_on_disk_moves(tmp_path):
 def test_model_options_reach_the_model_and_a_run_learns_with_them(tmp_path):
     """model.spectral / learn_frequencies / calibration_folds build that model, its learned
     spectral points are saved in the checkpoint, and a checkpoint written before these fields
-    existed (its model identity without them) still resumes under their defaults."""
+    existed (its model identity without them) resumes as the fixed iid model it was, whatever
+    the defaults are now, and not as an SSGP run."""
     from torchrl_energy.loop import _comparable, _identity
 
     opts = ["model.spectral=orthogonal", "model.learn_frequencies=true",
@@ -100,10 +101,14 @@ def test_model_options_reach_the_model_and_a_run_learns_with_them(tmp_path):
     assert len(metrics) == 2 and all(math.isfinite(r["grasp_duration"]) for r in metrics)
     saved = torch.load(run.dir / "checkpoint.pt", weights_only=False)["model"]["omega"]
     assert not torch.equal(saved, omega0)  # the frequencies were fitted, and saved
-    old = _identity(load_config(TINY))
+    iid = ["model.spectral=iid", "model.learn_frequencies=false", "model.calibration_folds=0"]
+    fixed = _identity(load_config(TINY + iid))
+    old = _identity(load_config(TINY + iid))
     for name in ("spectral", "learn_frequencies", "calibration_folds"):
         old["model"].pop(name)
-    assert _comparable(old) == _comparable(_identity(load_config(TINY)))
+    assert _comparable(old) == _comparable(fixed)
+    ssgp = _identity(load_config(TINY + ["model.learn_frequencies=true"]))
+    assert _comparable(old) != _comparable(ssgp)
 
 
 @pytest.mark.parametrize("recipe", ["hardware", "hardware_sim"])

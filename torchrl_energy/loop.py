@@ -598,6 +598,9 @@ def _identity(cfg: TrainConfig) -> dict:
     return {k: d[k] for k in ("env", "task", "method", "model", "planner", "loop", "seed")}
 
 
+# model fields a checkpoint may lack (written before they existed) and what its run used then:
+# fixed iid spectral points without calibration, whatever today's defaults are
+MODEL_BEFORE_FIELDS = {"spectral": "iid", "learn_frequencies": False, "calibration_folds": 0}
 # what a resume may change: the budget (a run is extended by raising it)
 RESUMABLE = ("loop.trials",)
 
@@ -622,8 +625,8 @@ def _comparable(identity: dict) -> dict:
 
     identity = _upgraded_identity(identity)
     out = {k: dict(v) if isinstance(v, dict) else v for k, v in identity.items()}
-    if isinstance(out.get("model"), dict):  # model fields added since: their defaults then
-        out["model"] = {**dataclasses.asdict(ModelConfig()), **out["model"]}
+    if isinstance(out.get("model"), dict):  # model fields added since: the values they stood for
+        out["model"] = {**dataclasses.asdict(ModelConfig()), **MODEL_BEFORE_FIELDS, **out["model"]}
     if isinstance(out.get("method"), dict):  # method fields added since (dissipation): the same
         out["method"] = {**dataclasses.asdict(MethodConfig()), **out["method"]}
     env = out.get("env")
