@@ -135,6 +135,7 @@ def collect(out: Path, data: Path) -> dict:
             {"method": "energy_tactile", "planner": study.planner_settings(str(out / "study")),
              "runs": {t: [_trim(r) for r in rs] for t, rs in runs.items()}}))  # fmt: skip
         found["study_runs"] = sum(len(r) for r in runs.values())
+    found.update(collect_study_variants(out, data))
     comp = {}
     for method in comparison.METHODS.split(","):
         by_task = study.load_runs(str(out / "comparison"), seeds=1000, method=method)
@@ -163,6 +164,29 @@ def collect_rl(out: Path, data: Path) -> dict:
     (data / "bench").mkdir(parents=True, exist_ok=True)
     (data / "bench" / "rl.json").write_text(json.dumps(record, indent=1))
     return {"rl": True}
+
+
+# studies of one model setting beside the recipes' (``benchmarks/study.py --out`` and the
+# overrides they ran with): out dir -> (docs/data file, its setting)
+STUDY_VARIANTS = {"study_ssgp": ("study_runs_ssgp.json", "model.learn_frequencies=true")}
+
+
+def collect_study_variants(out: Path, data: Path) -> dict:
+    """Each finished study of ``STUDY_VARIANTS`` -> its ``docs/data`` file, with the sweep's
+    wall time (``study.json``, written when the whole sweep has run)."""
+    found = {}
+    for name, (fname, setting) in STUDY_VARIANTS.items():
+        src = out / name
+        summary = src / "study.json"
+        if not summary.exists():
+            continue
+        runs = study.load_runs(str(src), seeds=1000)
+        record = {"method": "energy_tactile", "planner": study.planner_settings(str(src)),
+                  "setting": setting, "wall_s": json.loads(summary.read_text())["wall_s"],
+                  "runs": {t: [_trim(r) for r in rs] for t, rs in runs.items()}}  # fmt: skip
+        (data / fname).write_text(json.dumps(record))
+        found[name] = sum(len(r) for r in runs.values())
+    return found
 
 
 def collect_ablations(out: Path, data: Path) -> dict:
@@ -397,6 +421,29 @@ def render_study_before_after(data: Path, now_file: str = "study_runs.json",
     lines += ["", f"- Pairs worse beyond the seed spread: {len(worse)} of "
               f"{pairs}" + (f" ({', '.join(worse)})." if worse else ".")]  # fmt: skip
     return "\n".join(lines)
+
+
+def render_study_ssgp(data: Path) -> str:
+    """The study with learned spectral points beside the recipes' study on this code (and
+    the count of pairs worse than the study before the speed work), with its sweep's wall time."""
+    rec = json.loads((data / "study_runs_ssgp.json").read_text())
+    n = sum(len(r) for r in rec["runs"].values())
+    text = render_study_before_after(
+        data, "study_runs_ssgp.json", "study_runs.json",
+        (f"`{rec['setting']}`", "the recipes' fixed iid points on the same code"))  # fmt: skip
+    earlier = render_study_before_after(data, "study_runs_ssgp.json", "study_runs_before.json")
+    before = json.loads((data / "study_runs_before.json").read_text())["runs"]
+    k = max(len(r) for r in before.values())
+    tail = earlier.splitlines()[-1].replace(
+        "- Pairs worse", f"- Against the study before the speed work ({k} seeds): pairs worse"
+    )
+    return (
+        f"`python benchmarks/study.py --seeds 20 --out benchmarks/out/study_ssgp` with "
+        f"`{rec['setting']}`: {n} runs, {rec['wall_s']:.0f} s of wall time on 2 processes.\n\n"
+        + text
+        + "\n"
+        + tail
+    )
 
 
 def render_study(data: Path, docs: Path) -> str:
@@ -1218,6 +1265,7 @@ def render(data: Path, results: Path) -> list[str]:
         "slip_signal": lambda: render_slip_signal(data),
         "study": lambda: render_study(data, results.parent),
         "study_before_after": lambda: render_study_before_after(data),
+        "study_ssgp": lambda: render_study_ssgp(data),
         "comparison": lambda: render_comparison(data),
         "fixed_force_dynamic": lambda: render_fixed_force_dynamic(data, results.parent),
         "fixed_force_creep": lambda: render_fixed_force_creep(data),
@@ -1227,6 +1275,7 @@ def render(data: Path, results: Path) -> list[str]:
         "rl": lambda: render_rl(data, results.parent),
     }
     needs = {"study": "study_runs.json", "study_before_after": "study_runs_before.json",
+             "study_ssgp": "study_runs_ssgp.json",
              "comparison": "comparison_runs.json",
              "fixed_force_dynamic": "fixed_force_dynamic.json",
              "fixed_force_creep": "fixed_force_creep.json",

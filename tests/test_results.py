@@ -457,3 +457,31 @@ def test_rl_record_and_curves_render_from_docs_data(tmp_path):
     assert "| z_lift | 100 Hz | 25.0 / 7.1 / 0.43 | 24.0 / 8.2 / 0.75 |" in text
     assert "0.02 / 0.09 (target p99 <= 0.2)" in text
     assert (docs / "rl_curves.png").stat().st_size > 10_000
+
+
+def test_a_study_of_another_setting_is_collected_with_its_wall_time_and_compared(tmp_path):
+    """A finished ``study.py --out benchmarks/out/study_ssgp`` sweep -> study_runs_ssgp.json (its
+    runs, planner and wall time); rendered beside the recipes' study and the earlier one."""
+    results = load("results")
+    out, data = tmp_path / "out", tmp_path / "data"
+    data.mkdir()
+    src = out / "study_ssgp"
+
+    def rows(force):
+        return [row(0, 3.0, 3.0, 7.0, policy="random"), row(1, 28.0, 25.0, force)]
+
+    for seed in range(3):
+        write_run(src, "zlift_900g", "energy_tactile", seed, rows(12.0), done=True)
+    assert results.collect_study_variants(out, data) == {}  # the sweep has not finished
+    (src / "study.json").write_text(json.dumps({"wall_s": 1234.5}))
+    assert results.collect_study_variants(out, data) == {"study_ssgp": 3}
+    rec = json.loads((data / "study_runs_ssgp.json").read_text())
+    assert rec["wall_s"] == 1234.5 and rec["setting"] == "model.learn_frequencies=true"
+    same = {"zlift_900g": [rows(6.0) for _ in range(3)]}
+    for name in ("study_runs.json", "study_runs_before.json"):
+        (data / name).write_text(json.dumps({"runs": same}))
+    text = results.render_study_ssgp(data)
+    assert "3 runs, 1234 s of wall time on 2 processes" in text
+    assert "| 6.00 (6.00-6.00) / 12.00 | 0/3 / 0/3 | force |" in text  # twice the force
+    assert "- Pairs worse beyond the seed spread: 1 of 1 (zlift_900g)." in text
+    assert "- Against the study before the speed work (3 seeds): pairs worse" in text
