@@ -388,9 +388,9 @@ def render_study_before_after(data: Path, now_file: str = "study_runs.json",
 
     lines = [f"{labels[0]} ({_planner_text(now.get('planner'))}, {seeds_now} seeds per pair) "
              f"beside {labels[1]} ({_planner_text(before.get('planner'))}, {seeds_before} seeds "
-             f"per pair, and its first {seeds_now} seeds: the same seeds). Medians over seeds; "
-             "in brackets, the 5-95% range of the earlier study's median over resamples of its "
-             "seeds (with replacement).", "",
+             f"per pair, and its first {min(seeds_now, seeds_before)} seeds: the same seeds). "
+             "Medians over seeds; in brackets, the 5-95% range of the second study's median over "
+             "resamples of its seeds (with replacement).", "",
              "| pair | time to 25 s (s): before [range] / same seeds / now | final mass error: "
              "before [range] / now | final force (N): before (IQR) / now | lost learned trials: "
              "before / now | worse beyond the spread |",
