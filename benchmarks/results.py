@@ -129,12 +129,10 @@ def collect(out: Path, data: Path) -> dict:
                           "date": datetime.date.today().isoformat(), "result": record}  # fmt: skip
             (data / "bench" / f"{name}.json").write_text(json.dumps(record, indent=1))
             found[name] = True
-    runs = study.load_runs(str(out / "study"), seeds=1000)
-    if runs:
-        (data / "study_runs.json").write_text(json.dumps(
-            {"method": "energy_tactile", "planner": study.planner_settings(str(out / "study")),
-             "runs": {t: [_trim(r) for r in rs] for t, rs in runs.items()}}))  # fmt: skip
-        found["study_runs"] = sum(len(r) for r in runs.values())
+    record = _study_record(out / "study")
+    if record["runs"]:
+        (data / "study_runs.json").write_text(json.dumps(record))
+        found["study_runs"] = sum(len(r) for r in record["runs"].values())
     found.update(collect_study_variants(out, data))
     comp = {}
     for method in comparison.METHODS.split(","):
@@ -171,6 +169,13 @@ def collect_rl(out: Path, data: Path) -> dict:
 STUDY_VARIANTS = {"study_ssgp": ("study_runs_ssgp.json", "model.learn_frequencies=true")}
 
 
+def _study_record(src: Path) -> dict:
+    """A study sweep's finished runs (trimmed) and the planner settings they ran with."""
+    runs = study.load_runs(str(src), seeds=1000)
+    return {"method": "energy_tactile", "planner": study.planner_settings(str(src)),
+            "runs": {t: [_trim(r) for r in rs] for t, rs in runs.items()}}  # fmt: skip
+
+
 def collect_study_variants(out: Path, data: Path) -> dict:
     """Each finished study of ``STUDY_VARIANTS`` -> its ``docs/data`` file, with the sweep's
     wall time (``study.json``, written when the whole sweep has run)."""
@@ -180,12 +185,10 @@ def collect_study_variants(out: Path, data: Path) -> dict:
         summary = src / "study.json"
         if not summary.exists():
             continue
-        runs = study.load_runs(str(src), seeds=1000)
-        record = {"method": "energy_tactile", "planner": study.planner_settings(str(src)),
-                  "setting": setting, "wall_s": json.loads(summary.read_text())["wall_s"],
-                  "runs": {t: [_trim(r) for r in rs] for t, rs in runs.items()}}  # fmt: skip
+        record = {**_study_record(src), "setting": setting,
+                  "wall_s": json.loads(summary.read_text())["wall_s"]}  # fmt: skip
         (data / fname).write_text(json.dumps(record))
-        found[name] = sum(len(r) for r in runs.values())
+        found[name] = sum(len(r) for r in record["runs"].values())
     return found
 
 
@@ -431,12 +434,13 @@ def render_study_ssgp(data: Path) -> str:
     text = render_study_before_after(
         data, "study_runs_ssgp.json", "study_runs.json",
         (f"`{rec['setting']}`", "the recipes' fixed iid points on the same code"))  # fmt: skip
-    earlier = render_study_before_after(data, "study_runs_ssgp.json", "study_runs_before.json")
     before = json.loads((data / "study_runs_before.json").read_text())["runs"]
     k = max(len(r) for r in before.values())
-    tail = earlier.splitlines()[-1].replace(
-        "- Pairs worse", f"- Against the study before the speed work ({k} seeds): pairs worse"
-    )
+    pairs = [t for t in study.TASKS if t in rec["runs"] and t in before]
+    worse = [t for t in pairs if _worse_beyond_spread(rec["runs"][t], before[t])[0]]
+    listed = f" ({', '.join(worse)})." if worse else "."
+    tail = (f"- Against the study before the speed work ({k} seeds): pairs worse beyond the seed "
+            f"spread: {len(worse)} of {len(pairs)}{listed}")  # fmt: skip
     return (
         f"`python benchmarks/study.py --seeds 20 --out benchmarks/out/study_ssgp` with "
         f"`{rec['setting']}`: {n} runs, {rec['wall_s']:.0f} s of wall time on 2 processes.\n\n"
