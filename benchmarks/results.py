@@ -149,19 +149,27 @@ def collect(out: Path, data: Path) -> dict:
     return found
 
 
+RL_TIERS = {"rl": "python benchmarks/rl.py",
+            "rl_dynamic": "python benchmarks/rl.py --tier dynamic --no-distill"}  # fmt: skip
+
+
 def collect_rl(out: Path, data: Path) -> dict:
     """``benchmarks/out/rl/rl.json`` (the full run's summary and its evaluations) ->
-    ``docs/data/bench/rl.json``. The runs' learning curves are in ``docs/data/rl_runs.json``,
+    ``docs/data/bench/rl.json``, and ``rl_dynamic/rl.json`` (``--tier dynamic``) ->
+    ``bench/rl_dynamic.json``. The runs' learning curves are in ``docs/data/rl_runs.json``,
     which ``benchmarks/rl.py`` writes itself as each run finishes."""
-    src = out / "rl" / "rl.json"
-    if not src.exists():
-        return {}
-    result = json.loads(src.read_text())
-    record = {"command": "python benchmarks/rl.py", "machine": machine(),
-              "date": datetime.date.today().isoformat(), "result": result}  # fmt: skip
-    (data / "bench").mkdir(parents=True, exist_ok=True)
-    (data / "bench" / "rl.json").write_text(json.dumps(record, indent=1))
-    return {"rl": True}
+    got = {}
+    for name, command in RL_TIERS.items():
+        src = out / name / "rl.json"
+        if not src.exists():
+            continue
+        result = json.loads(src.read_text())
+        record = {"command": command, "machine": machine(),
+                  "date": datetime.date.today().isoformat(), "result": result}  # fmt: skip
+        (data / "bench").mkdir(parents=True, exist_ok=True)
+        (data / "bench" / f"{name}.json").write_text(json.dumps(record, indent=1))
+        got[name] = True
+    return got
 
 
 # studies of one model setting beside the recipes' (``benchmarks/study.py --out`` and the
@@ -965,65 +973,86 @@ def render_model(data: Path) -> str:
     return "\n".join(lines)
 
 
-def render_rl(data: Path, docs: Path | None = None) -> str:
+def render_rl(data: Path, docs: Path | None = None, name: str = "rl") -> str:
     """Model-free RL against MBRL and the distilled policy against its planner, from
-    ``bench/rl.json``; the learning curves (``docs/rl_curves.png``) from ``rl_runs.json``."""
+    ``bench/<name>.json`` (``rl`` or ``rl_dynamic``); the learning curves
+    (``docs/rl_curves.png``, ``docs/rl_dynamic_curves.png``) from
+    ``rl_runs.json``, the runs of that tier's pairs."""
     import rl
 
-    rec = json.loads((data / "bench" / "rl.json").read_text())
+    rec = json.loads((data / "bench" / f"{name}.json").read_text())
     res = rec["result"]
     algos = res.get("algos", ["ppo"])
+    eff = res.get("efficient_x_least_hold")
     lines = [f"`{rec['command']}`, {rec['machine']}, {rec['date']}: {res['seeds']} seeds, "
              f"MBRL {res['mbrl_trials']} trials, "
              + ", ".join(f"{a.upper()} {res[f'{a}_budget_s']:g} s" for a in algos)
              + f" of interaction per run, {res['trial_s']:g} s trials.", "",
-             "| motion | algorithm | time to first 25 s (s) | final duration (s) | final F* (N) "
-             "| F* settled after (s) | trials (lost) | MBRL advantage |",
-             "|---|---|---|---|---|---|---|---|"]  # fmt: skip
+             "| pair | least hold (N) | algorithm | time to first 25 s (s) | time to first "
+             "efficient 25 s (s) | final duration (s) | final F* (N) | F* settled after (s) "
+             "| trials (lost) | MBRL advantage: first 25 s / efficient |",
+             "|---|---|---|---|---|---|---|---|---|---|"]  # fmt: skip
     for row in res["motions"]:
-        m = row["motion"]
-        lines.append(f"| {m} | MBRL | {_num(row['mbrl_time_to_25s'])} | "
+        m = row.get("task", row["motion"])
+        hold = _num(row.get("least_hold_N"))
+        lost = row.get("mbrl_lost_trials")
+        lines.append(f"| {m} | {hold} | MBRL | {_num(row['mbrl_time_to_25s'])} | "
+                     f"{_num(row.get('mbrl_time_to_efficient'))} | "
                      f"{_num(row['mbrl_final_duration'])} | {_num(row['mbrl_final_force'])} "
-                     f"| - | {res['mbrl_trials']} | - |")  # fmt: skip
+                     f"| - | {res['mbrl_trials']}" + (f" ({lost})" if lost is not None else "")
+                     + " | - |")  # fmt: skip
+
+        def ratio(key, row=row):
+            v = row.get(key)
+            return f"{v:g}x" if v is not None else "-"
+
         for a in algos:
-            adv = row.get(f"mbrl_advantage_{a}")
             lines.append(
-                f"| {m} | {a.upper()} | {_num(row[f'{a}_time_to_25s'])} | "
+                f"| {m} | {hold} | {a.upper()} | {_num(row[f'{a}_time_to_25s'])} | "
+                f"{_num(row.get(f'{a}_time_to_efficient'))} | "
                 f"{_num(row[f'{a}_final_duration'])} | {_num(row[f'{a}_final_force'])} | "
                 f"{_num(row[f'{a}_force_settled_s'])} | {row[f'{a}_trials']} "
-                f"({row[f'{a}_lost_trials']}) | " + (f"{adv:g}x |" if adv is not None else "- |")
+                f"({row[f'{a}_lost_trials']}) | {ratio(f'mbrl_advantage_{a}')} / "
+                f"{ratio(f'mbrl_advantage_efficient_{a}')} |"
             )
-    lines += ["", "Medians over seeds; final = mean of a run's last 3 trials; trials: the median "
-              "run's count, lost: over all seeds; MBRL advantage: the algorithm's time to the "
-              "first 25 s grasp over MBRL's.", "",
-              "| motion | rate | distilled: duration (s) / F* (N) / slip (mm) | "
-              "planner: duration (s) / F* (N) / slip (mm) |", "|---|---|---|---|"]  # fmt: skip
-    for row in res["motions"]:
-        lines.append(
-            f"| {row['motion']} | 10 Hz | {_num(row['distilled_final_duration'])} / "
-            f"{_num(row['distilled_force'])} / {row['distilled_max_slip_mm']} | "
-            f"{_num(row['planner_final_duration'])} / {_num(row['planner_force'])} / "
-            f"{row['planner_max_slip_mm']} |"
-        )
-        hz = row.get("at_100hz")
-        if hz:
+    lines += ["", "Medians over seeds (- : the median run never got there); final = mean of a "
+              "run's last 3 trials; trials: the median run's count, lost: learned trials lost over "
+              "all seeds; efficient: held for the whole trial at a mean F* of at most "
+              f"{_num(eff)} x the least holding force of the fixed-force analysis; MBRL advantage: "
+              "the algorithm's interaction time over MBRL's."]  # fmt: skip
+    if "distilled_final_duration" in res["motions"][0]:
+        lines += ["", "| pair | rate | distilled: duration (s) / F* (N) / slip (mm) | "
+                  "planner: duration (s) / F* (N) / slip (mm) |", "|---|---|---|---|"]  # fmt: skip
+        for row in res["motions"]:
+            m = row.get("task", row["motion"])
             lines.append(
-                f"| {row['motion']} | 100 Hz | {_num(hz['distilled_duration'])} / "
-                f"{_num(hz['distilled_force'])} / {hz['distilled_max_slip_mm']} | "
-                f"{_num(hz['planner_duration'])} / {_num(hz['planner_force'])} / "
-                f"{hz['planner_max_slip_mm']} |"
+                f"| {m} | 10 Hz | {_num(row['distilled_final_duration'])} / "
+                f"{_num(row['distilled_force'])} / {row['distilled_max_slip_mm']} | "
+                f"{_num(row['planner_final_duration'])} / {_num(row['planner_force'])} / "
+                f"{row['planner_max_slip_mm']} |"
             )
-    lines += ["", f"Latency on one core (p50 / p99, ms): distilled as deployed (numpy) "
-              f"{res['deployed_p50_ms']} / {res['deployed_p99_ms']} (target p99 <= 0.2), as "
-              f"the env's `TensorDictModule` {res['distilled_p50_ms']} / "
-              f"{res['distilled_p99_ms']}, its planner {res['planner_p50_ms']} / "
-              f"{res['planner_p99_ms']}."]  # fmt: skip
+            hz = row.get("at_100hz")
+            if hz:
+                lines.append(
+                    f"| {m} | 100 Hz | {_num(hz['distilled_duration'])} / "
+                    f"{_num(hz['distilled_force'])} / {hz['distilled_max_slip_mm']} | "
+                    f"{_num(hz['planner_duration'])} / {_num(hz['planner_force'])} / "
+                    f"{hz['planner_max_slip_mm']} |"
+                )
+    if "deployed_p99_ms" in res:
+        lines += ["", f"Latency on one core (p50 / p99, ms): distilled as deployed (numpy) "
+                  f"{res['deployed_p50_ms']} / {res['deployed_p99_ms']} (target p99 <= 0.2), as "
+                  f"the env's `TensorDictModule` {res['distilled_p50_ms']} / "
+                  f"{res['distilled_p99_ms']}, its planner {res['planner_p50_ms']} / "
+                  f"{res['planner_p99_ms']}."]  # fmt: skip
     runs_path = data / "rl_runs.json"
     if docs is not None and runs_path.exists():
         stored = json.loads(runs_path.read_text())["runs"]
-        tasks = {m: t for m, t in rl.TASKS.items() if any(r["task"] == t for r in stored)}
-        rl.plot_curves(stored, str(docs / "rl_curves.png"), tasks)
-        lines += ["", "![learning curves: MBRL, PPO, SAC](rl_curves.png)"]
+        tier = rl.DYN_TASKS if res.get("tier") == "dynamic" else rl.TASKS
+        tasks = {m: t for m, t in tier.items() if any(r["task"] == t for r in stored)}
+        png = f"{name}_curves.png"
+        rl.plot_curves([r for r in stored if r["task"] in tasks.values()], str(docs / png), tasks)
+        lines += ["", f"![learning curves: MBRL, PPO, SAC]({png})"]
     return "\n".join(lines)
 
 
@@ -1277,6 +1306,7 @@ def render(data: Path, results: Path) -> list[str]:
         "dynamic_comparison": lambda: render_dynamic_comparison(data, results.parent),
         "ablations": lambda: render_ablations(data),
         "rl": lambda: render_rl(data, results.parent),
+        "rl_dynamic": lambda: render_rl(data, results.parent, "rl_dynamic"),
     }
     needs = {"study": "study_runs.json", "study_before_after": "study_runs_before.json",
              "study_ssgp": "study_runs_ssgp.json",
@@ -1285,7 +1315,8 @@ def render(data: Path, results: Path) -> list[str]:
              "fixed_force_creep": "fixed_force_creep.json",
              "fixed_force_slip": "fixed_force_slip.json",
              "dynamic_comparison": "dynamic_comparison_runs.json",
-             "ablations": "ablation_runs.json", "rl": "bench/rl.json"}  # fmt: skip
+             "ablations": "ablation_runs.json", "rl": "bench/rl.json",
+             "rl_dynamic": "bench/rl_dynamic.json"}  # fmt: skip
     bench = ("sim_speed", "mass_estimate", "model", "planner", "learning", "slip_signal")
     needs.update({k: f"bench/{k}.json" for k in bench})
     needs["speed"] = "bench/before_after.json"

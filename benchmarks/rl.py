@@ -20,7 +20,18 @@ never got there); ``*_final_*`` the mean of a run's last 3 trials (median over s
 ``ppo_force_settled_s`` (``sac_...``) the interaction time after which the algorithm's mean F*
 stays within 10% of its final value (where it plateaus); ``mbrl_advantage_<algo>`` its time to
 the first 25 s grasp over MBRL's (the model's sample-efficiency ratio; null where either never
-got there).
+got there). Where every algorithm holds its first trial (the default tier, at the starting
+force), that time says nothing, so each row also has ``*_time_to_efficient``: the interaction time
+to the first trial held for the whole trial at a mean F* of at most ``EFFICIENT`` (1.5) x the pair's
+least holding force (``least_hold_N``, from the fixed-force analysis's records in ``docs/data``),
+and ``mbrl_advantage_efficient_<algo>`` its ratio (null where either never got there).
+
+``--tier dynamic`` runs the same benchmark on three pairs of the dynamic tier (``DYN_TASKS``: per
+motion, the 0.9 kg pair with the largest least holding force, Z-lift and XZ-circle at friction 0.5
+and the mixed schedule: 10, 13.5 and 7 N, the first two above the 9-10 N at which a model-free
+run's first trials hold) in
+``benchmarks/out/rl_dynamic``; ``--no-distill`` stops after the learning curves (no distillation,
+evaluation or latency).
 
 Each MBRL run is then distilled (``torchrl-energy distill``, ``--dagger`` rounds) and the
 distilled policy and the planner it came from run ``--eval-trials`` deterministic trials each in
@@ -37,6 +48,7 @@ the rate-limit projection) and as the ``TensorDictModule`` the env rollouts run
     python benchmarks/rl.py [--quick] [--seeds 3] [--algos ppo,sac] [--ppo-budget 2500]
                             [--sac-budget 2500] [--mbrl-trials 10] [--dagger 3]
                             [--eval-trials 3] [--workers 2] [--no-100hz]
+                            [--tier default|dynamic] [--no-distill]
 
 Resumable: a finished run (its ``done`` file) is reused, an interrupted one resumed. Each
 finished PPO and SAC run is also written to ``--store`` (``docs/data/rl_runs.json``: its
@@ -71,6 +83,13 @@ os.environ.setdefault("MUJOCO_GL", "disable")
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 TASKS = {"z_lift": "zlift_900g", "xz_circle": "xzcircle_900g", "y_rotate": "yrotate_900g"}
+# The dynamic tier (``benchmarks/fixed_force.py --tier dynamic``): per motion, its 0.9 kg pair with
+# the largest least holding force (Z-lift and XZ-circle at friction 0.5; the mixed schedule is the
+# tier's only pair with Y-rotate in it). Chosen from the fixed-force analysis alone.
+DYN_TASKS = {"z_lift": "dyn_zlift_900g_mu05", "xz_circle": "dyn_xzcircle_900g_mu05",
+             "mixed": "dyn_mixed_900g"}  # fmt: skip
+# a held trial at no more than this multiple of the pair's least holding force is an efficient one
+EFFICIENT = 1.5
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 STORE = os.path.join(ROOT, "docs", "data", "rl_runs.json")
 # the per-trial metrics a stored run keeps (what the summary and the curves read)
@@ -250,6 +269,45 @@ def _first_full(rows: list[dict], target: float) -> float:
                 math.inf)  # fmt: skip
 
 
+def _first_efficient(rows: list[dict], target: float, force: float | None) -> float:
+    """Interaction time to a run's first trial held for the whole trial at a mean F* of at most
+    ``EFFICIENT`` x ``force`` (the pair's least holding force); inf if none, or no ``force``."""
+    if force is None:
+        return math.inf
+    return next((r["interaction_time"] for r in rows if r["grasp_duration"] >= target - 1e-6
+                 and r["mean_force"] <= EFFICIENT * force + 1e-9), math.inf)  # fmt: skip
+
+
+def least_holds(tasks: dict[str, str], data: str = os.path.join(ROOT, "docs", "data")) -> dict:
+    """Each task's least F* held for 25 s in the fixed-force analysis (N; None where the record
+    lacks it): ``bench/fixed_force.json`` for the default tier's cuboids (by mass and motion),
+    ``fixed_force_dynamic.json`` for the dynamic tier's pairs (by name)."""
+    from torchrl_energy.config import load_config
+
+    found = {}
+    dyn_path = os.path.join(data, "fixed_force_dynamic.json")
+    dyn = {}
+    if os.path.exists(dyn_path):
+        with open(dyn_path) as fh:
+            rec = json.load(fh)
+        dyn = {q["name"]: q["least_hold_force"] for q in rec.get("result", rec)["pairs"]}
+    default = []
+    path = os.path.join(data, "bench", "fixed_force.json")
+    if os.path.exists(path):
+        with open(path) as fh:
+            rec = json.load(fh)
+        default = rec.get("result", rec)["pairs"]
+    for task in tasks.values():
+        if task in dyn:
+            found[task] = dyn[task]
+            continue
+        cfg = load_config([f"task={task}"])
+        found[task] = next((q["hold_force"] for q in default
+                            if q["motion"] == cfg.task.motion.kind
+                            and abs(q["mass"] - cfg.task.object.mass) < 1e-9), None)  # fmt: skip
+    return found
+
+
 def _tail(rows: list[dict], key: str) -> float:
     tail = rows[-3:]
     return sum(r[key] for r in tail) / len(tail)
@@ -337,6 +395,10 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--eval-trials", type=int, default=None)
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--no-100hz", action="store_true", help="evaluate at 10 Hz only")
+    p.add_argument("--no-distill", action="store_true",
+                   help="learning curves only: no distillation, evaluation or latency")  # fmt: skip
+    p.add_argument("--tier", choices=("default", "dynamic"), default="default",
+                   help="default: 0.9 kg x three motions; dynamic: DYN_TASKS")  # fmt: skip
     p.add_argument("--out", default=None)
     p.add_argument("--model-free-only", action="store_true",
                    help="only the PPO/SAC runs the store lacks, then stop")  # fmt: skip
@@ -355,11 +417,15 @@ def main(argv: list[str] | None = None) -> dict:
     mbrl_trials = args.mbrl_trials or (2 if q else 10)
     dagger = args.dagger if args.dagger is not None else (1 if q else 3)
     eval_trials = args.eval_trials or (1 if q else 3)
-    out = args.out or ("benchmarks/out/rl_quick" if q else "benchmarks/out/rl")
+    dynamic = args.tier == "dynamic"
+    out = args.out or ("benchmarks/out/rl" + ("_dynamic" if dynamic else "")
+                       + ("_quick" if q else ""))  # fmt: skip
     os.makedirs(out, exist_ok=True)
     start = time.time()
     short = ["task.duration=3.0"] if q else []
-    tasks = {"z_lift": TASKS["z_lift"]} if q else TASKS  # --quick: Z-lift only
+    tier_tasks = DYN_TASKS if dynamic else TASKS
+    tasks = {"z_lift": tier_tasks["z_lift"]} if q else tier_tasks  # --quick: Z-lift only
+    holds = least_holds(tasks)
     jobs = [("mbrl", t, s, out, [*short, f"loop.trials={mbrl_trials}", "loop.success_trials=0"])
             for t in tasks.values() for s in range(seeds)]  # fmt: skip
     # --quick: SAC's minibatch fits its few steps, so that it updates at all
@@ -401,12 +467,15 @@ def main(argv: list[str] | None = None) -> dict:
         train_wall = time.time() - start
         plot_curves(runs, os.path.join(out, "learning_curves.png"), tasks)
         mbrl = [r for r in runs if r["algo"] == "mbrl"]
-        evals = list(pool.map(_distill, [(r["run_dir"], r["task"], r["seed"], dagger, steps, q)
-                                         for r in mbrl]))  # fmt: skip
-        at_rate = list(pool.map(_evaluate, [(r["run_dir"], r["task"], r["seed"], eval_trials, hz, q)
-                                            for r in mbrl for hz in rates]))  # fmt: skip
-        # alone on the machine: nothing of this benchmark competes for the core it is pinned to
-        latency = pool.submit(_latency, mbrl[0]["run_dir"], q).result()
+        evals, at_rate, latency = [], [], None
+        if not args.no_distill:
+            evals = list(pool.map(_distill, [(r["run_dir"], r["task"], r["seed"], dagger, steps, q)
+                                             for r in mbrl]))  # fmt: skip
+            jobs_at = [(r["run_dir"], r["task"], r["seed"], eval_trials, hz, q)
+                       for r in mbrl for hz in rates]  # fmt: skip
+            at_rate = list(pool.map(_evaluate, jobs_at))
+            # alone on the machine: nothing of this benchmark competes for the core it is pinned to
+            latency = pool.submit(_latency, mbrl[0]["run_dir"], q).result()
     for e in evals:
         e.update({f"{x['hz']}hz": x["rows"] for x in at_rate
                   if (x["task"], x["seed"]) == (e["task"], e["seed"])})  # fmt: skip
@@ -423,9 +492,13 @@ def main(argv: list[str] | None = None) -> dict:
         def runs_of(algo, f, rs=rs):
             return _median([f(r["metrics"]) for r in rs[algo]])
 
-        def model_free(algo, rs=rs, runs_of=runs_of, target=target):
+        def efficient(m, t=target, f=holds[task]):
+            return _first_efficient(m, t, f)
+
+        def model_free(algo, rs=rs, runs_of=runs_of, target=target, efficient=efficient):
             first = runs_of(algo, lambda m, t=target: _first_full(m, t))
             mbrl = runs_of("mbrl", lambda m, t=target: _first_full(m, t))
+            eff, mbrl_eff = runs_of(algo, efficient), runs_of("mbrl", efficient)
             return {
                 f"{algo}_time_to_25s": first,
                 f"{algo}_final_duration": runs_of(algo, lambda m: _tail(m, "grasp_duration")),
@@ -435,6 +508,9 @@ def main(argv: list[str] | None = None) -> dict:
                 f"{algo}_lost_trials": sum(not m["held"] for r in rs[algo] for m in r["metrics"]),
                 f"mbrl_advantage_{algo}": (round(first / mbrl, 1)
                                            if first is not None and mbrl else None),
+                f"{algo}_time_to_efficient": eff,
+                f"mbrl_advantage_efficient_{algo}": (round(eff / mbrl_eff, 1)
+                                                     if eff is not None and mbrl_eff else None),
             }  # fmt: skip
 
         row = {
@@ -443,17 +519,29 @@ def main(argv: list[str] | None = None) -> dict:
             "mbrl_time_to_25s": runs_of("mbrl", lambda m, t=target: _first_full(m, t)),
             "mbrl_final_duration": runs_of("mbrl", lambda m: _tail(m, "grasp_duration")),
             "mbrl_final_force": runs_of("mbrl", lambda m: _tail(m, "mean_force")),
+            "mbrl_time_to_efficient": runs_of("mbrl", efficient),
+            "mbrl_lost_trials": sum(
+                m["grasp_duration"] < target - 1e-6
+                for r in rs["mbrl"]
+                for m in r["metrics"]
+                if m.get("policy") == "learned"
+            ),
+            "task": task,
+            "least_hold_N": holds[task],
             **{k: v for algo in algos for k, v in model_free(algo).items()},
-            "distilled_final_duration": pooled(10, "distilled", "grasp_duration"),
-            "planner_final_duration": pooled(10, "planner", "grasp_duration"),
-            "distilled_force": pooled(10, "distilled", "mean_force"),
-            "planner_force": pooled(10, "planner", "mean_force"),
-            "distilled_max_slip_mm": pooled(10, "distilled", "max_slip_mm"),
-            "planner_max_slip_mm": pooled(10, "planner", "max_slip_mm"),
-            "distill_mae_N": _median([e["distill"]["mae_N"] for e in es]),
-            "distill_hold_last_mae_N": _median([e["distill"]["hold_last_mae_N"] for e in es]),
         }
-        if all("100hz" in e for e in es):
+        if es:
+            row.update({
+                "distilled_final_duration": pooled(10, "distilled", "grasp_duration"),
+                "planner_final_duration": pooled(10, "planner", "grasp_duration"),
+                "distilled_force": pooled(10, "distilled", "mean_force"),
+                "planner_force": pooled(10, "planner", "mean_force"),
+                "distilled_max_slip_mm": pooled(10, "distilled", "max_slip_mm"),
+                "planner_max_slip_mm": pooled(10, "planner", "max_slip_mm"),
+                "distill_mae_N": _median([e["distill"]["mae_N"] for e in es]),
+                "distill_hold_last_mae_N": _median([e["distill"]["hold_last_mae_N"] for e in es]),
+            })  # fmt: skip
+        if es and all("100hz" in e for e in es):
             row["at_100hz"] = {
                 f"{who}_{k}": pooled(100, who, key)
                 for who in ("distilled", "planner")
@@ -462,22 +550,26 @@ def main(argv: list[str] | None = None) -> dict:
             }  # fmt: skip
         motions.append(row)
         print(json.dumps(row), flush=True)
-    summary = {
-        "motions": motions,
-        # the distilled policy as deployed (distilled.npz, numpy: the decision with its rate-limit
-        # projection), and as the TensorDictModule the env rollouts use (the same function)
-        "deployed_p50_ms": latency["deployed"]["p50_ms"],
-        "deployed_p99_ms": latency["deployed"]["p99_ms"],
-        "distilled_p50_ms": latency["distilled"]["p50_ms"],
-        "distilled_p99_ms": latency["distilled"]["p99_ms"],
-        "planner_p50_ms": latency["planner"]["p50_ms"],
-        "planner_p99_ms": latency["planner"]["p99_ms"],
-        "latency_ratio_p50": latency["ratio_p50"],
-        "deployed_latency_ratio_p50": latency["deployed_ratio_p50"],
-        "real_time_at_100hz": {
-            "distilled": latency["deployed"]["p99_ms"] < 10.0,
-            "planner": latency["planner"]["p99_ms"] < 10.0,
-        },  # fmt: skip
+    summary = {"motions": motions, "tier": args.tier, "efficient_x_least_hold": EFFICIENT}
+    if latency:
+        summary.update({
+            # the distilled policy as deployed (distilled.npz, numpy: the decision with its
+            # rate-limit projection), and as the TensorDictModule the env rollouts use (the same
+            # function)
+            "deployed_p50_ms": latency["deployed"]["p50_ms"],
+            "deployed_p99_ms": latency["deployed"]["p99_ms"],
+            "distilled_p50_ms": latency["distilled"]["p50_ms"],
+            "distilled_p99_ms": latency["distilled"]["p99_ms"],
+            "planner_p50_ms": latency["planner"]["p50_ms"],
+            "planner_p99_ms": latency["planner"]["p99_ms"],
+            "latency_ratio_p50": latency["ratio_p50"],
+            "deployed_latency_ratio_p50": latency["deployed_ratio_p50"],
+            "real_time_at_100hz": {
+                "distilled": latency["deployed"]["p99_ms"] < 10.0,
+                "planner": latency["planner"]["p99_ms"] < 10.0,
+            },
+        })  # fmt: skip
+    summary.update({
         "seeds": seeds,
         "mbrl_trials": mbrl_trials,
         "algos": algos,
@@ -490,7 +582,7 @@ def main(argv: list[str] | None = None) -> dict:
         "stored_runs": len(stored),  # model-free runs read from --store, not run here
         "wall_s": round(time.time() - start, 1),
         "curves": os.path.join(out, "learning_curves.png"),
-    }
+    })  # fmt: skip
     with open(os.path.join(out, "rl.json"), "w") as fh:
         json.dump({**summary, "evals": evals}, fh, indent=1)
     print(json.dumps(summary))

@@ -428,35 +428,60 @@ def test_rl_record_and_curves_render_from_docs_data(tmp_path):
     results, rl = load("results"), load("rl")
     out, data, docs = tmp_path / "out", tmp_path / "data", tmp_path / "docs"
     docs.mkdir()
-    row_ = {"motion": "z_lift", "seeds": 3, "mbrl_time_to_25s": 28.2, "mbrl_final_duration": 25.0,
+    row_ = {"motion": "z_lift", "task": "zlift_900g", "least_hold_N": 4.0, "seeds": 3,
+            "mbrl_time_to_25s": 28.2, "mbrl_time_to_efficient": None, "mbrl_lost_trials": 1,
+            "mbrl_final_duration": 25.0,
             "mbrl_final_force": 7.1, "ppo_time_to_25s": 25.0, "ppo_final_duration": 24.1,
             "ppo_final_force": 6.4, "ppo_force_settled_s": 317.0, "ppo_trials": 100,
-            "ppo_lost_trials": 5, "mbrl_advantage_ppo": 0.9,
+            "ppo_lost_trials": 5, "mbrl_advantage_ppo": 0.9, "ppo_time_to_efficient": 450.0,
+            "mbrl_advantage_efficient_ppo": None,
             "distilled_final_duration": 25.0, "planner_final_duration": 25.0,
             "distilled_force": 6.8, "planner_force": 6.9, "distilled_max_slip_mm": 0.23,
             "planner_max_slip_mm": 0.24,
             "at_100hz": {"distilled_duration": 25.0, "distilled_force": 7.1,
                          "distilled_max_slip_mm": 0.43, "planner_duration": 24.0,
                          "planner_force": 8.2, "planner_max_slip_mm": 0.75}}  # fmt: skip
-    summary = {"motions": [row_], "deployed_p50_ms": 0.02, "deployed_p99_ms": 0.09,
+    summary = {"motions": [row_], "tier": "default", "efficient_x_least_hold": 1.5,
+               "deployed_p50_ms": 0.02, "deployed_p99_ms": 0.09,
                "distilled_p50_ms": 0.3, "distilled_p99_ms": 0.7, "planner_p50_ms": 3.0,
                "planner_p99_ms": 3.6, "seeds": 3, "mbrl_trials": 10, "algos": ["ppo"],
                "ppo_budget_s": 2500.0, "sac_budget_s": 2500.0, "trial_s": 25.0}  # fmt: skip
     (out / "rl").mkdir(parents=True)
     (out / "rl" / "rl.json").write_text(json.dumps({**summary, "evals": []}))
     assert results.collect_rl(out, data) == {"rl": True}
+    # the dynamic tier's learning curves alone (--no-distill): no distillation or latency keys
+    dyn_row = {k: v for k, v in row_.items() if not k.startswith(("distill", "planner", "at_"))}
+    dyn_row.update(task="dyn_zlift_900g_mu05", least_hold_N=10.0, ppo_time_to_25s=75.0,
+                   mbrl_time_to_25s=28.1, mbrl_advantage_ppo=2.7, mbrl_time_to_efficient=28.1,
+                   ppo_time_to_efficient=150.0, mbrl_advantage_efficient_ppo=5.3)  # fmt: skip
+    dyn = {k: v for k, v in summary.items() if not k.endswith("_ms")}
+    (out / "rl_dynamic").mkdir()
+    (out / "rl_dynamic" / "rl.json").write_text(
+        json.dumps({**dyn, "tier": "dynamic", "motions": [dyn_row], "evals": []})
+    )
+    assert results.collect_rl(out, data) == {"rl": True, "rl_dynamic": True}
     assert results.collect_rl(tmp_path / "none", data) == {}  # nothing to collect: kept
     store = rl.RunStore(str(data / "rl_runs.json"))
-    for algo, force in (("mbrl", 7.0), ("ppo", 6.0)):
-        store.put((algo, "zlift_900g", 0, "o", []), {"target": 25.0, "wall_s": 1.0, "metrics": [
-            {"trial": k, "held": True, "grasp_duration": 25.0, "interaction_time": 25.0 * (k + 1),
-             "mean_force": force} for k in range(3)]})  # fmt: skip
+    for task in ("zlift_900g", "dyn_zlift_900g_mu05"):
+        for algo, force in (("mbrl", 7.0), ("ppo", 6.0)):
+            store.put((algo, task, 0, "o", []), {"target": 25.0, "wall_s": 1.0, "metrics": [
+                {"trial": k, "held": True, "grasp_duration": 25.0,
+                 "interaction_time": 25.0 * (k + 1), "mean_force": force}
+                for k in range(3)]})  # fmt: skip
     text = results.render_rl(data, docs)
-    assert "| z_lift | MBRL | 28.2 | 25.0 | 7.1 | - | 10 | - |" in text
-    assert "| z_lift | PPO | 25.0 | 24.1 | 6.4 | 317.0 | 100 (5) | 0.9x |" in text
-    assert "| z_lift | 100 Hz | 25.0 / 7.1 / 0.43 | 24.0 / 8.2 / 0.75 |" in text
+    assert "| zlift_900g | 4.0 | MBRL | 28.2 | - | 25.0 | 7.1 | - | 10 (1) | - |" in text
+    ppo = "| zlift_900g | 4.0 | PPO | 25.0 | 450.0 | 24.1 | 6.4 | 317.0 | 100 (5) | 0.9x / - |"
+    assert ppo in text
+    assert "| zlift_900g | 100 Hz | 25.0 / 7.1 / 0.43 | 24.0 / 8.2 / 0.75 |" in text
     assert "0.02 / 0.09 (target p99 <= 0.2)" in text
+    assert "at most 1.5 x the least holding force" in text
     assert (docs / "rl_curves.png").stat().st_size > 10_000
+    text = results.render_rl(data, docs, "rl_dynamic")
+    ppo = "| dyn_zlift_900g_mu05 | 10.0 | PPO | 75.0 | 150.0 | 24.1 | 6.4 | 317.0 | 100 (5) |"
+    assert f"{ppo} 2.7x / 5.3x |" in text
+    assert "100 Hz" not in text and "Latency" not in text  # learning curves only
+    assert "rl_dynamic_curves.png" in text and "zlift_900g |" not in text
+    assert (docs / "rl_dynamic_curves.png").stat().st_size > 10_000
 
 
 def test_a_study_of_another_setting_is_collected_with_its_wall_time_and_compared(tmp_path):

@@ -2,6 +2,7 @@
 
 import importlib.util
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -60,3 +61,32 @@ def test_a_malformed_store_names_the_file_and_the_fix(tmp_path):
     path.write_text(json.dumps([1, 2]))
     with pytest.raises(ValueError, match="rl_runs.json: expected .*restore it from git"):
         rl.RunStore(str(path))
+
+
+def test_the_efficient_grasp_is_the_first_held_trial_near_the_least_holding_force():
+    rl = load_rl()
+    rows = result([25.0, 25.0, 12.0, 25.0, 25.0])["metrics"]
+    for row, force in zip(rows, [9.0, 6.5, 5.0, 6.0, 5.5], strict=True):
+        row["mean_force"] = force
+    # least hold 4 N: at most 6 N. Trial 2 is at 5 N but lost; trial 3 holds at 6.0 N
+    assert rl._first_efficient(rows, 25.0, 4.0) == 100.0
+    assert rl._first_efficient(rows, 25.0, 3.0) == math.inf  # nothing held at <= 4.5 N
+    assert rl._first_efficient(rows, 25.0, None) == math.inf  # no fixed-force record
+    assert rl._first_full(rows, 25.0) == 25.0  # held from the first trial: says nothing here
+
+
+def test_least_holds_read_both_tiers_fixed_force_records(tmp_path):
+    rl = load_rl()
+    (tmp_path / "bench").mkdir()
+    pairs = [{"mass": 0.9, "motion": "z_lift", "hold_force": 4.0, "drop_force": 3.0},
+             {"mass": 0.5, "motion": "z_lift", "hold_force": 2.5, "drop_force": 2.0}]  # fmt: skip
+    (tmp_path / "bench" / "fixed_force.json").write_text(json.dumps({"result": {"pairs": pairs}}))
+    dyn = [{"name": "dyn_zlift_900g_mu05", "least_hold_force": 10.0}]
+    (tmp_path / "fixed_force_dynamic.json").write_text(json.dumps({"result": {"pairs": dyn}}))
+    got = rl.least_holds({"a": "zlift_900g", "b": "zlift_500g", "c": "dyn_zlift_900g_mu05",
+                          "d": "xzcircle_900g"}, data=str(tmp_path))  # fmt: skip
+    assert got == {"zlift_900g": 4.0, "zlift_500g": 2.5, "dyn_zlift_900g_mu05": 10.0,
+                   "xzcircle_900g": None}  # fmt: skip
+    # the committed records hold every pair the benchmark runs
+    for tasks in (rl.TASKS, rl.DYN_TASKS):
+        assert all(v is not None for v in rl.least_holds(tasks).values())
