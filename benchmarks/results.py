@@ -149,8 +149,9 @@ def collect(out: Path, data: Path) -> dict:
     return found
 
 
-RL_TIERS = {"rl": "python benchmarks/rl.py",
-            "rl_dynamic": "python benchmarks/rl.py --tier dynamic --no-distill"}  # fmt: skip
+# each tier's rl.py output; its command as the run records it (or, in a record from before it
+# did, the tier's plain command)
+RL_TIERS = {"rl": "python benchmarks/rl.py", "rl_dynamic": "python benchmarks/rl.py --tier dynamic"}
 
 
 def collect_rl(out: Path, data: Path) -> dict:
@@ -164,7 +165,7 @@ def collect_rl(out: Path, data: Path) -> dict:
         if not src.exists():
             continue
         result = json.loads(src.read_text())
-        record = {"command": command, "machine": machine(),
+        record = {"command": result.get("command", command), "machine": machine(),
                   "date": datetime.date.today().isoformat(), "result": result}  # fmt: skip
         (data / "bench").mkdir(parents=True, exist_ok=True)
         (data / "bench" / f"{name}.json").write_text(json.dumps(record, indent=1))

@@ -550,7 +550,12 @@ def main(argv: list[str] | None = None) -> dict:
             }  # fmt: skip
         motions.append(row)
         print(json.dumps(row), flush=True)
-    summary = {"motions": motions, "tier": args.tier, "efficient_x_least_hold": EFFICIENT}
+    # how it ran, for the record (--store names a path on this machine: left out)
+    raw = sys.argv[1:] if argv is None else list(argv)
+    shown = [a for i, a in enumerate(raw) if not a.startswith("--store")
+             and (i == 0 or raw[i - 1] != "--store")]  # fmt: skip
+    summary = {"motions": motions, "tier": args.tier, "efficient_x_least_hold": EFFICIENT,
+               "command": " ".join(["python benchmarks/rl.py", *shown])}  # fmt: skip
     if latency:
         summary.update({
             # the distilled policy as deployed (distilled.npz, numpy: the decision with its

@@ -456,8 +456,9 @@ def test_rl_record_and_curves_render_from_docs_data(tmp_path):
                    ppo_time_to_efficient=150.0, mbrl_advantage_efficient_ppo=5.3)  # fmt: skip
     dyn = {k: v for k, v in summary.items() if not k.endswith("_ms")}
     (out / "rl_dynamic").mkdir()
+    cmd = "python benchmarks/rl.py --tier dynamic --no-distill --algos ppo"
     (out / "rl_dynamic" / "rl.json").write_text(
-        json.dumps({**dyn, "tier": "dynamic", "motions": [dyn_row], "evals": []})
+        json.dumps({**dyn, "tier": "dynamic", "motions": [dyn_row], "evals": [], "command": cmd})
     )
     assert results.collect_rl(out, data) == {"rl": True, "rl_dynamic": True}
     assert results.collect_rl(tmp_path / "none", data) == {}  # nothing to collect: kept
@@ -477,6 +478,7 @@ def test_rl_record_and_curves_render_from_docs_data(tmp_path):
     assert "at most 1.5 x the least holding force" in text
     assert (docs / "rl_curves.png").stat().st_size > 10_000
     text = results.render_rl(data, docs, "rl_dynamic")
+    assert text.startswith(f"`{cmd}`")  # the command the run recorded
     ppo = "| dyn_zlift_900g_mu05 | 10.0 | PPO | 75.0 | 150.0 | 24.1 | 6.4 | 317.0 | 100 (5) |"
     assert f"{ppo} 2.7x / 5.3x |" in text
     assert "100 Hz" not in text and "Latency" not in text  # learning curves only
