@@ -69,6 +69,7 @@ is one JSON object.
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import math
 import os
@@ -196,7 +197,9 @@ def _evaluate(job: tuple) -> dict:
 class RunStore:
     """Finished model-free runs kept in a JSON file across machines: ``get`` a job's run (its
     algorithm, task, seed and overrides all equal) or ``None``; ``put`` writes the file at once
-    (atomically), so a benchmark killed later keeps every run finished before."""
+    (atomically), so a benchmark killed later keeps every run finished before. Two benchmarks may
+    share one file (the default and the dynamic tier at once): ``put`` holds a lock on
+    ``<path>.lock``, reads the file again and keeps the runs another process wrote since."""
 
     def __init__(self, path: str):
         self.path = path
@@ -228,14 +231,22 @@ class RunStore:
         entry = {"algo": key[0], "task": key[1], "seed": key[2], "overrides": list(key[3]),
                  "target": result["target"], "wall_s": result["wall_s"], "commit": _commit(),
                  "metrics": rows}  # fmt: skip
-        self.runs = [r for r in self.runs if self._stored_key(r) != key]
-        self.runs.append(entry)
-        self.runs.sort(key=lambda r: (r["algo"], r["task"], r["seed"]))
         os.makedirs(os.path.dirname(os.path.abspath(self.path)), exist_ok=True)
-        tmp = self.path + ".tmp"
-        with open(tmp, "w") as fh:
-            json.dump({"runs": self.runs, "command": "python benchmarks/rl.py"}, fh)
-        os.replace(tmp, self.path)
+        with open(self.path + ".lock", "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)  # released when the file closes
+            mine = {self._stored_key(r) for r in self.runs}
+            theirs = []
+            if os.path.exists(self.path):
+                with open(self.path) as fh:
+                    theirs = [r for r in json.load(fh).get("runs", [])
+                              if self._stored_key(r) not in mine]  # fmt: skip
+            self.runs = [r for r in [*self.runs, *theirs] if self._stored_key(r) != key]
+            self.runs.append(entry)
+            self.runs.sort(key=lambda r: (r["algo"], r["task"], r["seed"]))
+            tmp = f"{self.path}.{os.getpid()}.tmp"
+            with open(tmp, "w") as fh:
+                json.dump({"runs": self.runs, "command": "python benchmarks/rl.py"}, fh)
+            os.replace(tmp, self.path)
 
     def result(self, job: tuple, out: str) -> dict:
         """A stored run in ``_train``'s result layout (``run_dir``: where it would have run)."""

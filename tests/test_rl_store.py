@@ -90,3 +90,24 @@ def test_least_holds_read_both_tiers_fixed_force_records(tmp_path):
     # the committed records hold every pair the benchmark runs
     for tasks in (rl.TASKS, rl.DYN_TASKS):
         assert all(v is not None for v in rl.least_holds(tasks).values())
+
+
+def test_two_stores_on_one_file_keep_each_others_runs(tmp_path):
+    """Two benchmarks writing one store (the default and the dynamic tier at once): neither
+    drops a run the other wrote after it had read the file."""
+    rl = load_rl()
+    path = str(tmp_path / "rl_runs.json")
+    a, b = rl.RunStore(path), rl.RunStore(path)  # both read the file before either wrote
+    a.put(("ppo", "zlift_900g", 0, "o", []), result([25.0]))
+    b.put(("ppo", "dyn_zlift_900g_mu05", 0, "o", []), result([3.0]))
+    a.put(("ppo", "zlift_900g", 1, "o", []), result([25.0, 25.0]))
+    runs = rl.RunStore(path).runs
+    assert [(r["task"], r["seed"]) for r in runs] == [
+        ("dyn_zlift_900g_mu05", 0), ("zlift_900g", 0), ("zlift_900g", 1)]  # fmt: skip
+    # a run put again by one process replaces the file's entry, not added beside it
+    b.put(("ppo", "zlift_900g", 0, "o", []), result([25.0, 25.0, 25.0]))
+    runs = rl.RunStore(path).runs
+    assert (
+        len(runs) == 3
+        and len(rl.RunStore(path).get(("ppo", "zlift_900g", 0, "o", []))["metrics"]) == 3
+    )
