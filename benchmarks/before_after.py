@@ -9,6 +9,13 @@ repeats, their ratio (``speedup`` = before / this), and the two versions' trial-
 durations and forces (the figures the speed work must keep).
 
     python benchmarks/before_after.py [--quick] [--before REF] [--trials 10] [--repeats 3]
+    python benchmarks/before_after.py --study [--quick]
+
+``--study``: one run of each of the study's 9 pairs (3 masses x 3 motions, seed 0, the whole
+budget), the two versions side by side pair by pair (cores swapped from one pair to the next):
+``study_wall_s`` and ``study_wall_s_before`` are the sums over the pairs, ``study_speedup`` their
+ratio (the study sweep's speed-up, measured under one load), ``study_pair_speedups`` each pair's.
+``--quick`` takes 3 of the pairs, 3 trials each.
 
 Used by ``benchmarks/learning.py`` (keys ``run_wall_s``, ``run_wall_s_before``, ``speedup``). The
 last line of output is one JSON object.
@@ -92,6 +99,7 @@ def compare(
     task: str = "zlift_900g",
     out: str | None = None,
     echo=print,
+    swap: bool = False,
 ) -> dict:
     """Run both versions side by side (see the module docstring); returns the summary dict."""
     old_root = worktree(before)
@@ -106,7 +114,7 @@ def compare(
             overrides = [f"task={task}", f"seed={seed}", f"loop.trials={trials}",
                          "loop.success_trials=0"]  # fmt: skip
             pair = [("this", ROOT), ("before", old_root)]
-            if rep % 2:
+            if (rep + swap) % 2:
                 pair.reverse()  # swap cores
             procs = {}
             for core, (name, root) in zip(cores[:2], pair, strict=True):
@@ -141,6 +149,31 @@ def compare(
     }
 
 
+def study_compare(before: str = BEFORE, quick: bool = False, trials: int | None = None,
+                  echo=print) -> dict:  # fmt: skip
+    """One run per study pair of both versions side by side (``--study``; module docstring)."""
+    from study import TASKS
+
+    tasks = TASKS[::3] if quick else TASKS  # --quick: Z-lift at each mass
+    trials = trials or (3 if quick else 10)
+    pairs = {}
+    for k, task in enumerate(tasks):
+        res = compare(before, trials=trials, repeats=1, task=task, echo=echo, swap=bool(k % 2))
+        pairs[task] = {"this": res["run_wall_s"], "before": res["run_wall_s_before"],
+                       "figures": res["figures"]}  # fmt: skip
+    this = sum(p["this"] for p in pairs.values())
+    old = sum(p["before"] for p in pairs.values())
+    return {
+        "study_wall_s": round(this, 1),
+        "study_wall_s_before": round(old, 1),
+        "study_speedup": round(old / this, 2),
+        "study_pair_speedups": {t: round(p["before"] / p["this"], 2) for t, p in pairs.items()},
+        "before_commit": before,
+        "run_trials": trials,
+        "figures": {t: p["figures"] for t, p in pairs.items()},
+    }
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--quick", action="store_true", help="3-trial runs, one repeat")
@@ -149,8 +182,14 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--repeats", type=int, default=None)
     p.add_argument("--seeds", type=int, default=1)
     p.add_argument("--task", default="zlift_900g")
+    p.add_argument("--study", action="store_true", help="one run per study pair, summed")
     args = p.parse_args(argv)
     start = time.time()
+    if args.study:
+        summary = study_compare(args.before, quick=args.quick, trials=args.trials)
+        summary["wall_s"] = round(time.time() - start, 1)
+        print(json.dumps(summary))
+        return summary
     summary = compare(
         args.before,
         trials=args.trials or (3 if args.quick else 10),

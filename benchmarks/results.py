@@ -62,13 +62,15 @@ BENCHMARKS = {
     "dynamic_comparison": (["--tier", "dynamic"], ["--tier", "dynamic", "--quick"]),
     "ablations": ([], ["--quick"]),
     "before_after": ([], ["--quick"]),
+    "before_after_study": (["--study"], ["--study", "--quick"]),
     "profile_run": (
         ["--before", before_after.BEFORE],
         ["--quick", "--before", before_after.BEFORE],
     ),
 }
 
-SCRIPTS = {"dynamic_comparison": "comparison"}  # benchmark -> its script, where they differ
+# benchmark -> its script, where they differ
+SCRIPTS = {"dynamic_comparison": "comparison", "before_after_study": "before_after"}
 
 
 def machine() -> str:
@@ -1103,6 +1105,16 @@ def render_speed(data: Path) -> str:
                 d = " ".join(f"{x:g}" for x in fig["durations"])
                 f = " ".join(f"{x:.1f}" for x in fig["forces"])
                 lines.append(f"| {name} | {seed} | {d} | {f} |")
+    got = _bench(data, "before_after_study")
+    if got:
+        res, src = got
+        pairs = ", ".join(f"{t} {x:g}" for t, x in res["study_pair_speedups"].items())
+        lines += ([""] if lines else []) + [
+            f"{src}: one whole {res['run_trials']}-trial run of each of the study's "
+            f"{len(res['study_pair_speedups'])} pairs (seed 0), this code and commit "
+            f"`{res['before_commit']}` side by side pair by pair: {res['study_wall_s']} s against "
+            f"{res['study_wall_s_before']} s in all, `study_speedup` = {res['study_speedup']} "
+            f"(by pair: {pairs})."]  # fmt: skip
     got = _bench(data, "profile_run")
     if got:
         res, src = got

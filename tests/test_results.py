@@ -512,3 +512,34 @@ def test_a_study_of_another_setting_is_collected_with_its_wall_time_and_compared
     assert "| 6.00 (6.00-6.00) / 12.00 | 0/3 / 0/3 | force |" in text  # twice the force
     assert "- Pairs worse beyond the seed spread: 1 of 1 (zlift_900g)." in text
     assert "- Against the study before the speed work (3 seeds): pairs worse" in text
+
+
+def test_the_study_slice_sums_its_pairs_side_by_side_and_renders(tmp_path, monkeypatch):
+    """before_after.py --study: one run per study pair of both versions, cores swapped from one
+    pair to the next; the study's speed-up is the ratio of the sums; results.py renders it."""
+    before_after, results = load("before_after"), load("results")
+    calls = []
+
+    def compare(before, trials, repeats, task, echo, swap):
+        calls.append((task, swap, trials, repeats))
+        this, old = (10.0, 30.0) if task.startswith("zlift") else (20.0, 20.0)
+        return {"run_wall_s": this, "run_wall_s_before": old, "figures": {}}
+
+    monkeypatch.setattr(before_after, "compare", compare)
+    res = before_after.study_compare("abc1234", echo=lambda *a: None)
+    assert [c[0] for c in calls] == load("study").TASKS  # all 9 pairs, in the study's order
+    assert [c[1] for c in calls] == [False, True] * 4 + [False]  # cores swap pair by pair
+    assert {c[2:] for c in calls} == {(10, 1)}
+    # 3 Z-lift pairs at 10 s / 30 s, 6 others at 20 s / 20 s: (90 + 120) / (30 + 120)
+    assert res["study_wall_s"] == 150.0 and res["study_wall_s_before"] == 210.0
+    assert res["study_speedup"] == 1.4 and res["study_pair_speedups"]["zlift_100g"] == 3.0
+    quick = before_after.study_compare("abc1234", quick=True, echo=lambda *a: None)
+    assert list(quick["study_pair_speedups"]) == ["zlift_100g", "zlift_500g", "zlift_900g"]
+    data = tmp_path / "data"
+    (data / "bench").mkdir(parents=True)
+    record = {"command": "python benchmarks/before_after.py --study", "machine": "m",
+              "date": "d", "result": res}  # fmt: skip
+    (data / "bench" / "before_after_study.json").write_text(json.dumps(record))
+    text = results.render_speed(data)
+    assert "150.0 s against 210.0 s in all, `study_speedup` = 1.4" in text
+    assert "zlift_100g 3, xzcircle_100g 1," in text
