@@ -15,7 +15,7 @@ durations and forces (the figures the speed work must keep).
 budget), the two versions side by side pair by pair (cores swapped from one pair to the next):
 ``study_wall_s`` and ``study_wall_s_before`` are the sums over the pairs, ``study_speedup`` their
 ratio (the study sweep's speed-up, measured under one load), ``study_pair_speedups`` each pair's.
-``--quick`` takes 3 of the pairs, 3 trials each.
+``--quick`` takes 2 of the pairs (Z-lift at 0.1 and 0.9 kg), 2 trials each.
 
 Used by ``benchmarks/learning.py`` (keys ``run_wall_s``, ``run_wall_s_before``, ``speedup``). The
 last line of output is one JSON object.
@@ -154,8 +154,8 @@ def study_compare(before: str = BEFORE, quick: bool = False, trials: int | None 
     """One run per study pair of both versions side by side (``--study``; module docstring)."""
     from study import TASKS
 
-    tasks = TASKS[::3] if quick else TASKS  # --quick: Z-lift at each mass
-    trials = trials or (3 if quick else 10)
+    tasks = TASKS[::6] if quick else TASKS  # --quick: Z-lift at 0.1 and 0.9 kg
+    trials = trials or (2 if quick else 10)
     pairs = {}
     for k, task in enumerate(tasks):
         res = compare(before, trials=trials, repeats=1, task=task, echo=echo, swap=bool(k % 2))

@@ -534,7 +534,7 @@ def test_the_study_slice_sums_its_pairs_side_by_side_and_renders(tmp_path, monke
     assert res["study_wall_s"] == 150.0 and res["study_wall_s_before"] == 210.0
     assert res["study_speedup"] == 1.4 and res["study_pair_speedups"]["zlift_100g"] == 3.0
     quick = before_after.study_compare("abc1234", quick=True, echo=lambda *a: None)
-    assert list(quick["study_pair_speedups"]) == ["zlift_100g", "zlift_500g", "zlift_900g"]
+    assert list(quick["study_pair_speedups"]) == ["zlift_100g", "zlift_900g"]
     data = tmp_path / "data"
     (data / "bench").mkdir(parents=True)
     record = {"command": "python benchmarks/before_after.py --study", "machine": "m",
