@@ -774,6 +774,8 @@ HEADLINES = {
     "hardware_loop": [("sustained loop rate (Hz)", "rate_hz", ">= 100"),
                       ("protocol round trip p99 (ms)", "p99_ms", "< 5"),
                       ("force-limit violations", "force_limit_violations", "0")],
+    "before_after_study": [("study pairs' whole runs, this code / before, side by side",
+                            "study_speedup", ">= 2")],
     "rl": [("distilled policy as deployed, p50 / p99 (ms, one core)",
             ("deployed_p50_ms", "deployed_p99_ms"), "p99 <= 0.2"),
            ("its planner, p50 / p99 (ms, one core)", ("planner_p50_ms", "planner_p99_ms"), "")],

@@ -28,10 +28,9 @@ and ``mbrl_advantage_efficient_<algo>`` its ratio (null where either never got t
 
 ``--tier dynamic`` runs the same benchmark on three pairs of the dynamic tier (``DYN_TASKS``: per
 motion, the 0.9 kg pair with the largest least holding force, Z-lift and XZ-circle at friction 0.5
-and the mixed schedule: 10, 13.5 and 7 N, the first two above the 9-10 N at which a model-free
-run's first trials hold) in
-``benchmarks/out/rl_dynamic``; ``--no-distill`` stops after the learning curves (no distillation,
-evaluation or latency).
+and the mixed schedule: 10, 13.5 and 7 N, the first two above the 7-10 N that a model-free
+run's first trials apply) in ``benchmarks/out/rl_dynamic``; ``--no-distill`` stops after the
+learning curves (no distillation, evaluation or latency).
 
 Each MBRL run is then distilled (``torchrl-energy distill``, ``--dagger`` rounds) and the
 distilled policy and the planner it came from run ``--eval-trials`` deterministic trials each in
@@ -291,8 +290,8 @@ def _first_efficient(rows: list[dict], target: float, force: float | None) -> fl
 
 def least_holds(tasks: dict[str, str], data: str = os.path.join(ROOT, "docs", "data")) -> dict:
     """Each task's least F* held for 25 s in the fixed-force analysis (N; None where the record
-    lacks it): ``bench/fixed_force.json`` for the default tier's cuboids (by mass and motion),
-    ``fixed_force_dynamic.json`` for the dynamic tier's pairs (by name)."""
+    lacks it): ``bench/fixed_force.json`` for the default tier's cuboids at friction 1 (by mass
+    and motion), ``fixed_force_dynamic.json`` for the dynamic tier's pairs (by name)."""
     from torchrl_energy.config import load_config
 
     found = {}
@@ -313,9 +312,11 @@ def least_holds(tasks: dict[str, str], data: str = os.path.join(ROOT, "docs", "d
             found[task] = dyn[task]
             continue
         cfg = load_config([f"task={task}"])
-        found[task] = next((q["hold_force"] for q in default
-                            if q["motion"] == cfg.task.motion.kind
-                            and abs(q["mass"] - cfg.task.object.mass) < 1e-9), None)  # fmt: skip
+        ob = cfg.task.object  # the default-tier record: the cuboid at friction 1
+        cuboid = ob.shape == "box" and ob.size is None and ob.friction == 1.0
+        found[task] = next((q["hold_force"] for q in default if cuboid
+                            and q["motion"] == cfg.task.motion.kind
+                            and abs(q["mass"] - ob.mass) < 1e-9), None)  # fmt: skip
     return found
 
 
@@ -389,7 +390,7 @@ def plot_curves(runs: list[dict], path: str, tasks: dict[str, str] = TASKS) -> N
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
             if row == 0:
-                ax.set_title(f"0.9 kg {motion}")
+                ax.set_title(f"{task} ({motion})")
                 ax.legend(fontsize=7)
     fig.savefig(path, dpi=100)
 
