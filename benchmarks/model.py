@@ -380,8 +380,11 @@ def main(argv: list[str] | None = None) -> dict:
     mm_err = max(mm_steps)
     # the recipes' own model (its M and spectral construction, frequency seed 0)
     variant = _recipe_variant()
-    recipe_model = FourierGaussianModel(num_features=default_m, seed=0, **VARIANTS[variant])
-    recipe_model.fit(train, iterations=iters)
+    if not VARIANTS[variant] and default_m in models:  # iid: the model of that M fitted above
+        recipe_model = models[default_m]
+    else:
+        recipe_model = FourierGaussianModel(num_features=default_m, seed=0, **VARIANTS[variant])
+        recipe_model.fit(train, iterations=iters)
     mm_default = _mm_vs_mc(recipe_model, test, n_mc)
     print(f"moment matching vs Monte Carlo, 10 steps: largest relative error {mm_err:.4f} "
           f"(by step {mm_steps}); the recipes' model (M = {default_m}, {variant}): "
@@ -410,9 +413,12 @@ def main(argv: list[str] | None = None) -> dict:
         }
         for m in sizes
     }
-    recipe_speedup = _paired_speedup(
-        gp_predict, lambda: recipe_model.predict(x1, u1), 3 if args.quick else 7
-    )
+    if recipe_model is models.get(default_m):  # timed above
+        recipe_speedup = by_m[default_m]["predict_speedup"]
+    else:
+        recipe_speedup = _paired_speedup(
+            gp_predict, lambda: recipe_model.predict(x1, u1), 3 if args.quick else 7
+        )
     top = sizes[-1]  # the headline comparison: the largest model
     summary = {
         "update_us": update_us,

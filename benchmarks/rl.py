@@ -292,15 +292,12 @@ def least_holds(tasks: dict[str, str], data: str = os.path.join(ROOT, "docs", "d
     """Each task's least F* held for 25 s in the fixed-force analysis (N; None where the record
     lacks it): ``bench/fixed_force.json`` for the default tier's cuboids at friction 1 (by mass
     and motion), ``fixed_force_dynamic.json`` for the dynamic tier's pairs (by name)."""
+    from comparison import least_holding_forces
+
     from torchrl_energy.config import load_config
 
     found = {}
-    dyn_path = os.path.join(data, "fixed_force_dynamic.json")
-    dyn = {}
-    if os.path.exists(dyn_path):
-        with open(dyn_path) as fh:
-            rec = json.load(fh)
-        dyn = {q["name"]: q["least_hold_force"] for q in rec.get("result", rec)["pairs"]}
+    dyn = least_holding_forces(os.path.join(data, "fixed_force_dynamic.json"))
     default = []
     path = os.path.join(data, "bench", "fixed_force.json")
     if os.path.exists(path):
