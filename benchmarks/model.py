@@ -13,7 +13,7 @@ and test. One thread.
   covariance against 1e5 Monte Carlo rollouts of the same predictive distribution (M = 256),
   ``*_by_step`` at each step (step 1 is exact up to Monte Carlo noise: what grows after it is
   the Gaussian closure); ``default_mm_vs_mc_rel_err`` the same for the recipes' model (its M
-  and spectral construction).
+  and spectral construction), ``*_basis`` that model without its residual points.
 * ``exact_gp_rmse_ratio`` (ours / exact GP, test RMSE in standardised units) and
   ``exact_gp_predict_speedup`` (exact GP predict time / ours, B = 1, timed in back-to-back
   pairs, the median ratio) for the largest M (``exact_gp_m``;
@@ -25,9 +25,11 @@ and test. One thread.
   gpytorch's (``pip install -e '.[bench]'``) or, without it, a float64 Cholesky GP (ARD RBF per
   output, hyperparameters by marginal likelihood on a subset, ``exact_gp["impl"]``).
 * ``variants``: at the recipes' M, each spectral construction (iid, orthogonal, Sobol), learned
-  frequencies (SSGP) and cross-validated variance calibration: test RMSE (mean and sd over
-  seeds), ratio to the exact GP, 95% coverage on all test transitions, on the valid ones
-  (``coverage95_valid``: contact in x and x_next) and per test trial (``coverage95_by_trial``).
+  frequencies (SSGP), cross-validated variance calibration and the residual variance of 128
+  inducing points (``residual_points``): test RMSE (mean and sd over seeds), ratio to the exact
+  GP, 95% coverage on all test transitions, on the valid ones (``coverage95_valid``: contact in
+  x and x_next) and per test trial (``coverage95_by_trial``); ``exact_gp`` has the exact GP's
+  coverage on the same split.
 
     python benchmarks/model.py [--quick] [--out benchmarks/out]
 
@@ -91,7 +93,7 @@ def _rmse_nll(model, test, detail: bool = False):
     err = (xn.double() - mean) / s
     rmse = float(err.pow(2).mean().sqrt())
     nll = float((0.5 * ((xn - mean) ** 2 / var + torch.log(2 * math.pi * var / s**2))).mean())
-    inside = (((xn - mean) / var.sqrt()).abs() < 1.96).double()
+    inside = (((xn - mean) / var.sqrt()).abs() < _Z95).double()
     if not detail:
         return rmse, nll, float(inside.mean())
     valid = (test["energy", "valid"] & test["next", "energy", "valid"]).squeeze(-1)
@@ -153,11 +155,16 @@ def _exact_gp_torch(train, test, model, iterations: int, subset: int):
             v = torch.linalg.solve_triangular(lo, ks.mT, upper=False)
             return (ks @ alpha).squeeze(-1).T + mu, torch.exp(2 * ls) - v.pow(2).sum(-2).T
 
-        mean, _ = predict(zts)
+        mean, var = predict(zts)
         rmse = float((mean - yts).pow(2).mean().sqrt())
+        sd = (var + torch.exp(2 * ln)).sqrt()
+        inside = ((yts - mean).abs() < _Z95 * sd).double()
+        coverage = [round(float(inside[k : k + TRIAL_STEPS].mean()), 3)
+                    for k in range(0, len(inside), TRIAL_STEPS)]  # fmt: skip
         one = zts[:1]
         predict_s = _timeit(lambda: predict(one), 50)
     return {"rmse": rmse, "fit_s": fit_s, "predict_s": predict_s, "impl": "torch_cholesky",
+            "coverage95": round(float(inside.mean()), 3), "coverage95_by_trial": coverage,
             "subset": len(idx), "iterations": iterations,
             "predict": lambda: predict(one)}  # fmt: skip
 
@@ -209,6 +216,9 @@ def _exact_gp(train, test, model, iterations: int):
         pred = lik(gp(zts.expand(d_out, *zts.shape)))
         mean = pred.mean.T
         rmse = float((mean.double() - yts).pow(2).mean().sqrt())
+        inside = ((yts - mean.double()).abs() < _Z95 * pred.variance.T.double().sqrt()).double()
+        coverage = [round(float(inside[k : k + TRIAL_STEPS].mean()), 3)
+                    for k in range(0, len(inside), TRIAL_STEPS)]  # fmt: skip
         one = zts[:1].expand(d_out, 1, zts.shape[-1])
 
         def predict_one():
@@ -222,10 +232,12 @@ def _exact_gp(train, test, model, iterations: int):
             return predict_one()
 
     return {"rmse": rmse, "fit_s": fit_s, "predict_s": predict_s, "impl": "gpytorch",
+            "coverage95": round(float(inside.mean()), 3), "coverage95_by_trial": coverage,
             "predict": predict_no_grad}  # fmt: skip
 
 
 TRIAL_STEPS = 250  # 25 s trials at 10 Hz, none ended early (no grasp was lost)
+_Z95 = 1.959963984540054  # the 95% interval's half-width in standard deviations
 VARIANTS = {
     "iid": {},
     "orthogonal": {"spectral": "orthogonal"},
@@ -234,6 +246,8 @@ VARIANTS = {
     "ssgp_orthogonal": {"learn_frequencies": True, "spectral": "orthogonal"},
     "ssgp_calibrated": {"learn_frequencies": True, "calibration_folds": 5},
     "iid_calibrated": {"calibration_folds": 5},
+    "iid_residual": {"residual_points": 128},
+    "ssgp_residual": {"learn_frequencies": True, "residual_points": 128},
 }
 
 
@@ -254,8 +268,10 @@ def _recipe_variant() -> str:
     rec = _recipe()
     want = {"spectral": rec.get("spectral", "iid"),
             "learn_frequencies": bool(rec.get("learn_frequencies", False)),
-            "calibration_folds": int(rec.get("calibration_folds", 0))}  # fmt: skip
-    base = {"spectral": "iid", "learn_frequencies": False, "calibration_folds": 0}
+            "calibration_folds": int(rec.get("calibration_folds", 0)),
+            "residual_points": int(rec.get("residual_points", 0))}  # fmt: skip
+    base = {"spectral": "iid", "learn_frequencies": False, "calibration_folds": 0,
+            "residual_points": 0}  # fmt: skip
     for name, opts in VARIANTS.items():
         if {**base, **opts} == want:
             return name
@@ -386,6 +402,12 @@ def main(argv: list[str] | None = None) -> dict:
         recipe_model = FourierGaussianModel(num_features=default_m, seed=0, **VARIANTS[variant])
         recipe_model.fit(train, iterations=iters)
     mm_default = _mm_vs_mc(recipe_model, test, n_mc)
+    mm_basis = None  # the same model without its residual points: what they change
+    if getattr(recipe_model, "residual_points", 0):
+        basis = FourierGaussianModel(num_features=default_m, seed=0)
+        basis.load_state_dict({k: v for k, v in recipe_model.state_dict().items()
+                               if not k.startswith("residual")})  # fmt: skip
+        mm_basis = _mm_vs_mc(basis, test, n_mc)
     print(f"moment matching vs Monte Carlo, 10 steps: largest relative error {mm_err:.4f} "
           f"(by step {mm_steps}); the recipes' model (M = {default_m}, {variant}): "
           f"{max(mm_default):.4f}")  # fmt: skip
@@ -431,6 +453,7 @@ def main(argv: list[str] | None = None) -> dict:
         "mm_vs_mc_rel_err_by_step": mm_steps,
         "default_mm_vs_mc_rel_err": max(mm_default),
         "default_mm_vs_mc_rel_err_by_step": mm_default,
+        "default_mm_vs_mc_rel_err_basis": max(mm_basis) if mm_basis else None,
         "exact_gp_rmse_ratio": by_m[top]["rmse_ratio"],
         "exact_gp_predict_speedup": by_m[top]["predict_speedup"],
         "exact_gp_m": top,

@@ -758,7 +758,11 @@ HEADLINES = {
               ("exact GP predict speed-up", "exact_gp_predict_speedup", ">= 20"),
               ("moment matching vs Monte Carlo", "mm_vs_mc_rel_err", "< 0.05"),
               ("recipes' model: RMSE ratio, mean over frequency seeds", "default_rmse_ratio",
-               "<= 1.1")],
+               "<= 1.1"),
+              ("recipes' model: 95% coverage of the test transitions", "default_coverage95",
+               "0.90-0.99"),
+              ("recipes' model: moment matching vs Monte Carlo", "default_mm_vs_mc_rel_err",
+               "< 0.05")],
     "planner": [("CEM p50 / p99 (ms)", ("cem_p50_ms", "cem_p99_ms"), ""),
                 ("gradient p50 / p99 (ms)", ("gradient_p50_ms", "gradient_p99_ms"), ""),
                 ("speed-up vs torchrl CEMPlanner", "speedup_vs_torchrl", ""),
@@ -964,7 +968,13 @@ def render_model(data: Path) -> str:
         steps = ", ".join(f"{e:.1%}" for e in res["mm_vs_mc_rel_err_by_step"])
         variant = res.get("default_variant", "iid")  # records before it: the iid default
         lines[-1] += (f" By step: {steps}; the recipes' model (M = {res['default_m']}, "
-                      f"{variant}): {res['default_mm_vs_mc_rel_err']:.1%}.")  # fmt: skip
+                      f"{variant}): {res['default_mm_vs_mc_rel_err']:.1%}")  # fmt: skip
+        basis = res.get("default_mm_vs_mc_rel_err_basis")
+        lines[-1] += f", without its residual points {basis:.1%}." if basis is not None else "."
+    if "coverage95" in gp:
+        trials = ", ".join(f"{c:.2f}" for c in gp.get("coverage95_by_trial", []))
+        lines.append(f"- The exact GP's 95% intervals cover {gp['coverage95']} of the test "
+                     f"transitions ({trials} by test trial).")  # fmt: skip
     variants = res.get("variants")
     if variants:
         seeds = len(res.get("seeds", []))

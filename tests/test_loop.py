@@ -59,6 +59,7 @@ def rows(path: Path) -> list[dict]:
         ("model.clip_quantile=0.7", "model.clip_quantile"),
         ("model.spectral=halton", "model.spectral"),
         ("model.calibration_folds=1", "model.calibration_folds"),
+        ("model.residual_points=-4", "model.residual_points"),
         ("task.control_period=0", "task.control_period"),  # was a ZeroDivisionError
         ("task.object.mass=4.8", "task.object.mass"),  # heavier than 3 mu F*_max can hold
         ("task.duration=inf", "task.duration"),
@@ -109,6 +110,36 @@ def test_model_options_reach_the_model_and_a_run_learns_with_them(tmp_path):
     assert _comparable(old) == _comparable(fixed)
     ssgp = _identity(load_config(TINY + ["model.learn_frequencies=true"]))
     assert _comparable(old) != _comparable(ssgp)
+
+
+def test_residual_points_leave_a_particle_run_unchanged_and_its_checkpoints_resumable(tmp_path):
+    """The particle planner reads weight samples, never the residual variance: a run with the
+    recipes' residual points and one without give the same trials, so a checkpoint written
+    before the field existed resumes under today's default; a moment-matching run's plans do
+    depend on it, and there it is part of what a checkpoint must match."""
+    from torchrl_energy.loop import _comparable, _identity
+
+    runs = []
+    for name, extra in (("with", []), ("without", ["model.residual_points=0"])):
+        cfg = load_config(TINY + [f"out_dir={tmp_path}", f"run_name={name}", "loop.trials=2",
+                                  "log.plots=false", *extra])  # fmt: skip
+        run = LearningRun(cfg, echo=lambda *a: None)
+        run.run()
+        runs.append(rows(run.dir))
+        assert len(run.model.residual_z) == (0 if extra else min(128, int(run.model.count)))
+    assert runs[0] == runs[1] and len(runs[0]) == 2
+    default = _identity(load_config(TINY))
+    assert default["model"]["residual_points"] == 128
+    old = _identity(load_config(TINY))
+    old["model"].pop("residual_points")  # a checkpoint from before the field
+    assert _comparable(old) == _comparable(default)
+    moments = ["planner.uncertainty=moments"]
+    old_m, new_m = _identity(load_config(TINY + moments)), _identity(load_config(TINY + moments))
+    old_m["model"].pop("residual_points")
+    assert _comparable(old_m) != _comparable(new_m)  # it ran without them: 0, not 128
+    assert _comparable(old_m) == _comparable(
+        _identity(load_config(TINY + moments + ["model.residual_points=0"]))
+    )
 
 
 @pytest.mark.parametrize("recipe", ["hardware", "hardware_sim"])

@@ -360,3 +360,84 @@ def test_calibration_keeps_the_mean_and_is_near_one_for_a_well_specified_model()
     fresh = model(m=64)
     fresh.load_state_dict(old)
     assert torch.equal(fresh.log_calibration, torch.zeros(2, dtype=torch.float64))
+
+
+def test_residual_variance_is_the_prior_far_from_the_data_and_zero_at_it():
+    """Without residual points the basis is overconfident away from the data (variance
+    starvation); with them the epistemic variance gains exactly s_a^2 (1 - k^T K^-1 k): 1 x the
+    prior far away, nothing at the inducing points, and mean, aleatoric and basis unchanged."""
+    from torchrl_energy.models.fourier import _pivoted_cholesky
+
+    data = pendulum(1500, 0)
+    plain = model(m=64)
+    res = FourierGaussianModel(2, 1, 64, residual_points=48, **KEYS)
+    for mdl in (plain, res):
+        mdl.fit(data, iterations=40)
+    r = len(res.residual_z)
+    assert 0 < r <= 48 and res.residual_chol.shape == (r, r)
+    # the factor is the inducing points' kernel matrix's own
+    u = res.residual_z
+    k = torch.exp(-0.5 * torch.cdist(u, u) ** 2)
+    torch.testing.assert_close(res.residual_chol @ res.residual_chol.T, k, rtol=0, atol=1e-10)
+    at_points = res.residual_variance(u * torch.exp(res.log_lengthscale))
+    assert at_points.abs().max() < 1e-10
+    zs, _ = res._standardise(*res._data(data))
+    inside = res.residual_variance(zs)
+    assert (inside >= 0).all() and inside.max() < 0.05  # 48 points cover the box
+    test = pendulum(40, 20)
+    x = torch.cat([test["x"], torch.tensor([[30.0, 40.0], [-25.0, 60.0]], dtype=torch.float64)])
+    u_in = torch.cat([test["u"], torch.zeros(2, 1, dtype=torch.float64)])
+    (m0, e0, a0), (m1, e1, a1) = plain.predict(x, u_in), res.predict(x, u_in)
+    torch.testing.assert_close(m1, m0, rtol=0, atol=0)
+    torch.testing.assert_close(a1, a0, rtol=0, atol=0)
+    prior = torch.exp(2 * res.log_signal) * res.out_std**2  # s_a^2 in raw units
+    rho = res.residual_variance(res._inputs(x, u_in))
+    torch.testing.assert_close(e1 - e0, rho[:, None] * prior, rtol=1e-12, atol=1e-15)
+    torch.testing.assert_close(rho[-2:], torch.ones(2, dtype=torch.float64), rtol=0, atol=1e-12)
+    assert (e0[-2:] < prior).all()  # the basis alone stays under the prior out there
+    # the greedy points are spread: a point set of one repeated input stops at one point
+    one, lo = _pivoted_cholesky(torch.zeros(10, 3, dtype=torch.float64), 5)
+    assert one.shape == (1, 3) and torch.equal(lo, torch.ones(1, 1, dtype=torch.float64))
+
+
+def test_moment_matching_with_residual_variance_matches_monte_carlo():
+    """The expected residual variance under a Gaussian input is exact (closed form of the
+    kernel products), here for an input whose spread reaches well outside the data, and the
+    one-step moments with it equal Monte Carlo of the model's own predictive distribution."""
+    res = FourierGaussianModel(2, 1, 64, residual_points=32, **KEYS)
+    res.fit(pendulum(800, 21), iterations=30)
+    x0 = torch.tensor([5.0, 8.0], dtype=torch.float64)  # outside the box [-3, 3] x [-4, 4]
+    s0 = torch.tensor([[0.6, 0.2], [0.2, 1.5]], dtype=torch.float64)
+    u = torch.tensor([0.7], dtype=torch.float64)
+    n = 200000
+    g = torch.Generator().manual_seed(0)
+    x = x0 + torch.randn(n, 2, generator=g, dtype=torch.float64) @ torch.linalg.cholesky(s0).T
+    rho = res.residual_variance(res._inputs(x, u.expand(n, 1)))
+    mz = res._inputs(x0, u)
+    cov_zs = torch.zeros(3, 3, dtype=torch.float64)
+    cov_zs[:2, :2] = s0 / res.in_std[:2, None] / res.in_std[None, :2]
+    expected = res._expected_residual(mz, cov_zs)
+    assert 0.05 < float(expected) < 0.95  # the check is not 0 == 0 or 1 == 1
+    assert abs(float(expected - rho.mean())) < z_bound(1e-3) * float(rho.std()) / n**0.5
+    mean, cov = res.moment_match(x0, s0, u)
+    mu, epi, ale = res.predict(x, u.expand(n, 1))
+    nxt = mu + torch.sqrt(epi + ale) * torch.randn(mu.shape, generator=g, dtype=mu.dtype)
+    assert (mean - nxt.mean(0)).norm() / nxt.mean(0).norm() < 0.01
+    assert (cov - torch.cov(nxt.T)).norm() / torch.cov(nxt.T).norm() < 0.02
+
+
+def test_residual_points_round_trip_and_an_older_state_dict_loads_without_them():
+    res = FourierGaussianModel(2, 1, 64, residual_points=16, **KEYS)
+    res.fit(pendulum(300, 22), iterations=10)
+    clone = FourierGaussianModel(2, 1, 64, seed=5, **KEYS)  # no points until loaded
+    clone.load_state_dict(res.state_dict())
+    test = pendulum(30, 23)
+    for a, b in zip(clone.predict(test["x"], test["u"]), res.predict(test["x"], test["u"]),
+                    strict=True):  # fmt: skip
+        assert torch.equal(a, b)
+    old = {k: v for k, v in res.state_dict().items() if not k.startswith("residual")}
+    fresh = FourierGaussianModel(2, 1, 64, residual_points=16, **KEYS)
+    fresh.load_state_dict(old)
+    assert len(fresh.residual_z) == 0  # off until the next fit chooses its points
+    with pytest.raises(ValueError, match="residual_points"):
+        FourierGaussianModel(2, 1, 64, residual_points=-1)

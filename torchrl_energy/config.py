@@ -157,6 +157,8 @@ class ModelConfig:
     spectral: str = "iid"  # spectral points: iid Gaussian, "orthogonal" or "sobol" (same kernel)
     learn_frequencies: bool = False  # fit the spectral points too (SSGP, with their prior)
     calibration_folds: int = 0  # >= 2: widen the predictive spread by blocked cross-validation
+    # inducing points that return the predictive variance to the prior away from the data (0: off)
+    residual_points: int = 128
 
 
 @dataclasses.dataclass
@@ -642,6 +644,8 @@ def validate(cfg: TrainConfig) -> None:
            f"must be 'iid', 'orthogonal' or 'sobol', got {mo.spectral!r}")  # fmt: skip
     _check(mo.calibration_folds == 0 or mo.calibration_folds >= 2, "model.calibration_folds",
            f"must be 0 (off) or >= 2, got {mo.calibration_folds}")  # fmt: skip
+    _check(mo.residual_points >= 0, "model.residual_points",
+           f"must be >= 0 (0: off), got {mo.residual_points}")  # fmt: skip
     _check(cfg.model.num_features >= 2 and cfg.model.num_features % 2 == 0,
            "model.num_features", "must be even and >= 2")  # fmt: skip
     _validate_algo(cfg)

@@ -182,6 +182,7 @@ class LearningRun:
             spectral=cfg.model.spectral,
             learn_frequencies=cfg.model.learn_frequencies,
             calibration_folds=cfg.model.calibration_folds,
+            residual_points=cfg.model.residual_points,
             state_key=self.state_key,
             next_state_key=("next", *self.state_key),
         )
@@ -599,8 +600,10 @@ def _identity(cfg: TrainConfig) -> dict:
 
 
 # model fields a checkpoint may lack (written before they existed) and what its run used then:
-# fixed iid spectral points without calibration, whatever today's defaults are
-MODEL_BEFORE_FIELDS = {"spectral": "iid", "learn_frequencies": False, "calibration_folds": 0}
+# fixed iid spectral points without calibration or residual variance, whatever today's defaults are
+MODEL_BEFORE_FIELDS = {
+    "spectral": "iid", "learn_frequencies": False, "calibration_folds": 0, "residual_points": 0,
+}  # fmt: skip
 # what a resume may change: the budget (a run is extended by raising it)
 RESUMABLE = ("loop.trials",)
 
@@ -636,6 +639,11 @@ def _comparable(identity: dict) -> dict:
     for name in RESUMABLE:
         group, field = name.split(".")
         out.get(group, {}).pop(field, None)
+    planner = out.get("planner")
+    if isinstance(planner, dict) and planner.get("uncertainty", "particles") == "particles":
+        # the particle planner never reads the residual variance (weight samples carry the
+        # basis alone): its plans, and so the run, are the same whatever residual_points is
+        out.get("model", {}).pop("residual_points", None)
     return out
 
 

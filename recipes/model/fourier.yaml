@@ -7,3 +7,4 @@ clip_quantile: 0.01   # energy states are clipped to [q, 1 - q] of the data befo
 spectral: iid         # spectral points: iid Gaussian, orthogonal or sobol (the same kernel)
 learn_frequencies: false  # true: fit the spectral points with the lengthscales (SSGP)
 calibration_folds: 0  # >= 2: widen the predictive spread by blocked cross-validation
+residual_points: 128  # inducing points returning the variance to the prior away from the data

@@ -27,6 +27,20 @@ exact because the outputs share features, rebuilt lazily after updates). Gaussia
 moment matching of the features (mean, full output covariance, input-output covariance), chained
 over a horizon in the delta formulation. Posterior weight samples for particle rollouts. All
 batched over leading dims and differentiable; float32 or float64 (``dtype``).
+
+Away from the data. A finite feature basis is overconfident where it extrapolates (variance
+starvation: the data pin the M weights, and far from the data the features are still those
+weights' combinations, so the epistemic variance does not return to the prior's s_a^2 as an
+exact GP's does). ``residual_points`` > 0 adds back the prior variance that R inducing points,
+chosen from the fitted inputs by pivoted Cholesky, do not explain (FITC's correction),
+
+    epistemic_a(z) = sigma_a^2 phi^T A_a^-1 phi + s_a^2 (1 - k_R(z)^T K_RR^-1 k_R(z)),
+
+with k the unit squared-exponential kernel of the model's lengthscales: ~0 at the data, s_a^2 far
+from it. It is independent from input to input (not a function of the weights): predictions,
+moment matching and ``EnergyModelEnv`` include it, weight samples (particle rollouts) do not, so
+the particle planner's plans are unchanged by it. The points are chosen at each ``fit`` and kept
+by ``update``.
 """
 
 from __future__ import annotations
@@ -95,6 +109,8 @@ class FourierGaussianModel(TensorDictModuleBase):
         calibration_folds: > 1 scales each output's predictive spread after a hyperparameter fit
             so that blocked cross-validation residuals have 95% coverage (``_calibration``); the
             factor is folded into ``log_noise`` and ``log_signal`` (``log_calibration``).
+        residual_points: R > 0 adds the prior variance that R inducing points do not explain to
+            the epistemic variance (module docstring, "Away from the data"); 0: the basis alone.
 
     Examples:
         >>> import torch
@@ -140,6 +156,7 @@ class FourierGaussianModel(TensorDictModuleBase):
         learn_frequencies: bool = False,
         frequency_prior: float = 1.0,
         calibration_folds: int = 0,
+        residual_points: int = 0,
     ):
         super().__init__()
         if num_features < 2 or num_features % 2:
@@ -159,6 +176,9 @@ class FourierGaussianModel(TensorDictModuleBase):
         self.spectral = spectral
         self.learn_frequencies, self.frequency_prior = learn_frequencies, frequency_prior
         self.calibration_folds = calibration_folds
+        if residual_points < 0:
+            raise ValueError(f"model.residual_points must be >= 0, got {residual_points}")
+        self.residual_points = residual_points
         self.register_buffer("omega", spectral_points(k, d, seed, spectral).to(dtype))
         self.register_buffer("log_lengthscale", torch.full((d,), math.log(lengthscale), **kw))
         self.register_buffer("log_signal", torch.full((out,), math.log(signal_std), **kw))
@@ -176,6 +196,10 @@ class FourierGaussianModel(TensorDictModuleBase):
         # range of the states seen in the data (planners keep imagined states inside it)
         self.register_buffer("state_min", torch.full((out,), -math.inf, **kw))
         self.register_buffer("state_max", torch.full((out,), math.inf, **kw))
+        # inducing points of the residual variance (standardised inputs / lengthscales) and the
+        # Cholesky factor of their unit kernel matrix; R = 0 until a fit chooses them
+        self.register_buffer("residual_z", torch.zeros(0, d, **kw))
+        self.register_buffer("residual_chol", torch.zeros(0, 0, **kw))
         self._cache: dict[str, torch.Tensor] | None = None
 
     # --- hyperparameters ---
@@ -258,6 +282,10 @@ class FourierGaussianModel(TensorDictModuleBase):
         gram = phi.T @ phi
         eye = torch.eye(self.num_features, dtype=self.dtype)
         self.chol.copy_(_safe_cholesky(gram + self.lam[:, None, None] * eye))
+        if self.residual_points:
+            zr, lr = _pivoted_cholesky(zs / torch.exp(self.log_lengthscale), self.residual_points)
+            self.residual_z, self.residual_chol = zr, lr
+            stats["residual_points"] = len(zr)
         self.b.copy_(phi.T @ ys)
         self.yy.copy_((ys * ys).sum(0))
         self.count.fill_(len(zs))
@@ -382,6 +410,7 @@ class FourierGaussianModel(TensorDictModuleBase):
                 "mean": mean,
                 "evecs": evecs,
                 "inv_eig": 1.0 / (evals[None, :] + self.lam[:, None]),  # [D, M]
+                "signal": torch.exp(2 * self.log_signal),  # s_a^2, [D]
             }
         return self._cache
 
@@ -393,7 +422,34 @@ class FourierGaussianModel(TensorDictModuleBase):
         psi = phi @ post["evecs"]
         noise = torch.exp(2 * self.log_noise)
         epi = noise * ((psi * psi) @ post["inv_eig"].T)
+        if len(self.residual_z):
+            epi = torch.addcmul(epi, self.residual_variance(zs).unsqueeze(-1), post["signal"])
         return mean, epi, noise.expand_as(mean)
+
+    def residual_variance(self, zs: torch.Tensor) -> torch.Tensor:
+        """1 - k_R(z)^T K_RR^-1 k_R(z) of standardised inputs ``[*, d]`` -> ``[*]``: the share of
+        the prior variance the inducing points do not explain (0 at them, 1 far from them; zeros
+        without ``residual_points``). Output a's residual variance is s_a^2 times it."""
+        if not len(self.residual_z):
+            return zs.new_zeros(zs.shape[:-1])
+        inv_l2, proj, half_sq, linv_t = self._residual_constants()
+        # k(z, a_i) = exp(z.a_i / l^2 - |z / l|^2 / 2 - |a_i|^2 / 2), a_i in lengthscale units
+        k = torch.exp(zs @ proj + (half_sq - 0.5 * (zs * zs) @ inv_l2))
+        v = k @ linv_t  # L^-1 k, [*, R]
+        return (1.0 - (v * v).sum(-1)).clamp_min(0)
+
+    def _residual_constants(self):
+        """What ``residual_variance`` reuses (cached with the posterior): 1 / l^2 [d, 1], the
+        points' projection [d, R], -|a_i|^2 / 2 [R] and L^-T [R, R]."""
+        post = self._posterior()
+        if "residual" not in post:
+            inv_l = torch.exp(-self.log_lengthscale)
+            a = self.residual_z
+            eye = torch.eye(len(a), dtype=self.dtype)
+            linv = solve_triangular(self.residual_chol, eye, upper=False)
+            post["residual"] = ((inv_l * inv_l).unsqueeze(-1), (a * inv_l).T.contiguous(),
+                                -0.5 * (a * a).sum(-1), linv.T.contiguous())  # fmt: skip
+        return post["residual"]
 
     def predict(self, state: torch.Tensor, action: torch.Tensor):
         """Next-state mean, epistemic and aleatoric variance (raw units), each ``[*, D]``."""
@@ -457,6 +513,9 @@ class FourierGaussianModel(TensorDictModuleBase):
         e_pp_q = torch.einsum("mi,...mn,ni->...i", q, e_pp, q)  # diag of Q^T E Q
         noise = torch.exp(2 * self.log_noise)
         epi = noise * (e_pp_q @ post["inv_eig"].T)
+        if len(self.residual_z):
+            res = self._expected_residual(mz, cov_zs)  # [*]
+            epi = epi + torch.exp(2 * self.log_signal) * res.unsqueeze(-1)
         cov_f = cov_f + torch.diag_embed(epi + noise)
         # input-output covariance Cov(zs, f) via Stein's lemma: E[zs phi] = mz E[phi] + Sigma dE
         d_cos = -torch.einsum("...kd,...k->...kd", sw, e_sin)  # Sigma w_k * (-E[sin])
@@ -470,6 +529,32 @@ class FourierGaussianModel(TensorDictModuleBase):
         cov_delta = cov_f * s_y[:, None] * s_y[None, :]
         cov_next = cov_x + cov_delta + cov_x_delta + cov_x_delta.transpose(-1, -2)
         return mean_next, 0.5 * (cov_next + cov_next.transpose(-1, -2))
+
+    def _expected_residual(self, mz: torch.Tensor, cov_zs: torch.Tensor) -> torch.Tensor:
+        """E[residual_variance(zs)] for zs ~ N(mz [*, d], cov_zs [*, d, d]), exact.
+
+        In lengthscale units (u = zs / l, S its covariance) the product of two unit kernels is
+        k(u, a) k(u, b) = exp(-|a - b|^2 / 4) exp(-|u - c|^2), c = (a + b) / 2, and
+        E exp(-|u - c|^2) = det(I + 2 S)^-1/2 exp(-(mu - c)^T (I / 2 + S)^-1 (mu - c) / 2)."""
+        inv_l = torch.exp(-self.log_lengthscale)
+        mu = mz * inv_l  # [*, d]
+        s = cov_zs * inv_l[:, None] * inv_l[None, :]
+        eye = torch.eye(self.in_dim, dtype=self.dtype)
+        b = torch.linalg.inv(0.5 * eye + s)  # [*, d, d]
+        det = torch.linalg.det(eye + 2 * s)  # [*]
+        a = self.residual_z  # [R, d]
+        dev = mu.unsqueeze(-2) - a  # [*, R, d]: mu - a_i
+        g = torch.einsum("...id,...de,...je->...ij", dev, b, dev)  # [*, R, R]
+        quad = 0.25 * (g.diagonal(dim1=-2, dim2=-1)[..., :, None]
+                       + g.diagonal(dim1=-2, dim2=-1)[..., None, :] + 2 * g)  # fmt: skip
+        aa = (a * a).sum(-1)
+        pair = aa[:, None] + aa[None, :] - 2 * a @ a.T  # |a_i - a_j|^2
+        ekk = torch.exp(-0.25 * pair - 0.5 * quad) / det.sqrt()[..., None, None]  # E[k k^T]
+        # tr(K^-1 E[k k^T]) with K = L L^T: |L^-1 E^1/2|^2 via two triangular solves
+        lo = self.residual_chol
+        x = solve_triangular(lo, ekk, upper=False)
+        y = solve_triangular(lo, x.transpose(-1, -2), upper=False)
+        return (1.0 - y.diagonal(dim1=-2, dim2=-1).sum(-1)).clamp_min(0)
 
     def rollout_moments(self, mean_x0: torch.Tensor, cov_x0: torch.Tensor, actions: torch.Tensor):
         """Chain ``moment_match`` over actions ``[*, H, A]``: means ``[*, H, D]``, covs
@@ -523,6 +608,11 @@ class FourierGaussianModel(TensorDictModuleBase):
     def load_state_dict(self, state_dict, strict: bool = True, assign: bool = False):
         if "log_calibration" not in state_dict:  # saved before calibration existed
             state_dict = {**state_dict, "log_calibration": torch.zeros_like(self.log_calibration)}
+        if "residual_z" not in state_dict:  # saved before residual points existed: none
+            state_dict = {**state_dict, "residual_z": self.residual_z.new_zeros(0, self.in_dim),
+                          "residual_chol": self.residual_chol.new_zeros(0, 0)}  # fmt: skip
+        for name in ("residual_z", "residual_chol"):  # each fit chooses R: take the saved size
+            setattr(self, name, torch.empty_like(state_dict[name], dtype=self.dtype))
         out = super().load_state_dict(state_dict, strict=strict, assign=assign)
         self._cache = None
         return out
@@ -536,6 +626,32 @@ def _scale(v: torch.Tensor) -> torch.Tensor:
         return torch.ones_like(v[0])
     std = v.std(0, correction=0)
     return torch.where(std > 1e-8 * (1 + v.abs().mean(0)), std, torch.ones_like(std))
+
+
+def _pivoted_cholesky(u: torch.Tensor, rank: int, tol: float = 1e-6):
+    """Greedy Nystrom points of the unit squared-exponential kernel on ``u [N, d]`` (inputs in
+    lengthscale units): each step takes the point whose prior variance the points so far explain
+    least (pivoted Cholesky), until ``rank`` points or every point's unexplained variance is under
+    ``tol``. Returns (points [R, d], L [R, R] with L L^T = K(points, points)), O(N R^2)."""
+    n = len(u)
+    rank = min(rank, n)
+    diag = torch.ones(n, dtype=u.dtype)  # k(u, u) - Q(u, u)
+    rows = torch.zeros(rank, n, dtype=u.dtype)  # L^-1 k(points, u)
+    order = []
+    uu = (u * u).sum(-1)
+    for r in range(rank):
+        i = int(torch.argmax(diag))
+        if diag[i] < tol:
+            break
+        order.append(i)
+        k = torch.exp(-0.5 * (uu + uu[i] - 2 * u @ u[i]).clamp_min(0))
+        rows[r] = (k - rows[:r].T @ rows[:r, i]) / torch.sqrt(diag[i])
+        diag = (diag - rows[r] ** 2).clamp_min(0)
+        diag[i] = 0.0
+    points = u[torch.tensor(order, dtype=torch.long)].clone()
+    sq = (points * points).sum(-1)
+    gram = torch.exp(-0.5 * (sq[:, None] + sq[None, :] - 2 * points @ points.T).clamp_min(0))
+    return points, _safe_cholesky(gram)
 
 
 def _chol_rank_one_update(chol: torch.Tensor, phi: torch.Tensor) -> torch.Tensor:
