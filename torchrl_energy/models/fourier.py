@@ -550,7 +550,7 @@ class FourierGaussianModel(TensorDictModuleBase):
         aa = (a * a).sum(-1)
         pair = aa[:, None] + aa[None, :] - 2 * a @ a.T  # |a_i - a_j|^2
         ekk = torch.exp(-0.25 * pair - 0.5 * quad) / det.sqrt()[..., None, None]  # E[k k^T]
-        # tr(K^-1 E[k k^T]) with K = L L^T: |L^-1 E^1/2|^2 via two triangular solves
+        # tr(K^-1 E[k k^T]) with K = L L^T: the trace of L^-1 E L^-T, two triangular solves
         lo = self.residual_chol
         x = solve_triangular(lo, ekk, upper=False)
         y = solve_triangular(lo, x.transpose(-1, -2), upper=False)
