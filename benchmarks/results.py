@@ -177,7 +177,10 @@ def collect_rl(out: Path, data: Path) -> dict:
 
 # studies of one model setting beside the recipes' (``benchmarks/study.py --out`` and the
 # overrides they ran with): out dir -> (docs/data file, its setting)
-STUDY_VARIANTS = {"study_ssgp": ("study_runs_ssgp.json", "model.learn_frequencies=true")}
+STUDY_VARIANTS = {
+    "study_ssgp": ("study_runs_ssgp.json", "model.learn_frequencies=true"),
+    "study_m512": ("study_runs_m512.json", "model.num_features=512"),
+}
 
 
 def _study_record(src: Path) -> dict:
@@ -437,14 +440,17 @@ def render_study_before_after(data: Path, now_file: str = "study_runs.json",
     return "\n".join(lines)
 
 
-def render_study_ssgp(data: Path) -> str:
-    """The study with learned spectral points beside the recipes' study on this code (and
-    the count of pairs worse than the study before the speed work), with its sweep's wall time."""
-    rec = json.loads((data / "study_runs_ssgp.json").read_text())
+def render_study_variant(data: Path, name: str) -> str:
+    """A study of another model setting (``STUDY_VARIANTS``) beside the recipes' study on this
+    code (and the count of pairs worse than the study before the speed work), with its sweep's
+    wall time."""
+    fname, _ = STUDY_VARIANTS[name]
+    rec = json.loads((data / fname).read_text())
     n = sum(len(r) for r in rec["runs"].values())
+    seeds = max(len(r) for r in rec["runs"].values())
     text = render_study_before_after(
-        data, "study_runs_ssgp.json", "study_runs.json",
-        (f"`{rec['setting']}`", "the recipes' fixed iid points on the same code"))  # fmt: skip
+        data, fname, "study_runs.json",
+        (f"`{rec['setting']}`", "the recipes' setting on the same code"))  # fmt: skip
     before = json.loads((data / "study_runs_before.json").read_text())["runs"]
     k = max(len(r) for r in before.values())
     pairs = [t for t in study.TASKS if t in rec["runs"] and t in before]
@@ -453,8 +459,8 @@ def render_study_ssgp(data: Path) -> str:
     tail = (f"- Against the study before the speed work ({k} seeds): pairs worse beyond the seed "
             f"spread: {len(worse)} of {len(pairs)}{listed}")  # fmt: skip
     return (
-        f"`python benchmarks/study.py --seeds 20 --out benchmarks/out/study_ssgp` with "
-        f"`{rec['setting']}`: {n} runs, {rec['wall_s']:.0f} s of wall time on 2 processes.\n\n"
+        f"`python benchmarks/study.py --seeds {seeds} --out benchmarks/out/{name} "
+        f"{rec['setting']}`: {n} runs, {rec['wall_s']:.0f} s of wall time on 2 processes.\n\n"
         + text
         + "\n"
         + tail
@@ -1326,7 +1332,7 @@ def render(data: Path, results: Path) -> list[str]:
         "slip_signal": lambda: render_slip_signal(data),
         "study": lambda: render_study(data, results.parent),
         "study_before_after": lambda: render_study_before_after(data),
-        "study_ssgp": lambda: render_study_ssgp(data),
+        **{name: (lambda n=name: render_study_variant(data, n)) for name in STUDY_VARIANTS},
         "comparison": lambda: render_comparison(data),
         "fixed_force_dynamic": lambda: render_fixed_force_dynamic(data, results.parent),
         "fixed_force_creep": lambda: render_fixed_force_creep(data),
@@ -1337,7 +1343,7 @@ def render(data: Path, results: Path) -> list[str]:
         "rl_dynamic": lambda: render_rl(data, results.parent, "rl_dynamic"),
     }
     needs = {"study": "study_runs.json", "study_before_after": "study_runs_before.json",
-             "study_ssgp": "study_runs_ssgp.json",
+             **{name: fname for name, (fname, _) in STUDY_VARIANTS.items()},
              "comparison": "comparison_runs.json",
              "fixed_force_dynamic": "fixed_force_dynamic.json",
              "fixed_force_creep": "fixed_force_creep.json",

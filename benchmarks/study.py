@@ -8,8 +8,10 @@ as infinite), median final mass-estimate error and final force. Every run uses i
 budget: "final" is the end of the budget, not the first 3 successes in a row (the learned force
 keeps settling after those). Finished runs are skipped: rerunning resumes the study, and
 ``--seeds`` can grow it. ``--summarize-only`` regenerates the table from existing run directories.
+Recipe overrides after the options apply to every run (a study of another model setting, with its
+own ``--out``).
 
-    python benchmarks/study.py [--seeds 20] [--quick] [--summarize-only]
+    python benchmarks/study.py [--seeds 20] [--quick] [--summarize-only] [KEY=VALUE ...]
 
 Writes ``study.md``, ``study.json`` and ``study.png`` (the three Fig. 5 panels) to ``--out``; the
 last output line is one JSON object.
@@ -255,7 +257,12 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--launcher", default="joblib", help="hydra launcher: joblib, submitit_slurm")
     ap.add_argument("--out", default="benchmarks/out/study")
     ap.add_argument("--summarize-only", action="store_true")
+    ap.add_argument("overrides", nargs="*", metavar="KEY=VALUE",
+                    help="recipe overrides for every run: model.num_features=512")  # fmt: skip
     args = ap.parse_args(argv)
+    bad = [o for o in args.overrides if "=" not in o or o.startswith(("task=", "seed="))]
+    if bad:
+        ap.error(f"overrides must be KEY=VALUE and leave task and seed to the study, got {bad}")
     seeds = args.seeds or (1 if args.quick else 20)
     trials = args.trials or (6 if args.quick else 10)
     start = time.time()
@@ -263,8 +270,8 @@ def main(argv: list[str] | None = None) -> dict:
         cmd = [sys.executable, "-m", "torchrl_energy.cli", "sweep", f"task={','.join(TASKS)}",
                f"seed={','.join(str(s) for s in range(seeds))}", "method=energy_tactile",
                f"loop.trials={trials}", "loop.success_trials=0", f"out_dir={args.out}",
-               "log.rerun=false",
-               "log.progress=false", f"hydra/launcher={args.launcher}"]  # fmt: skip
+               "log.rerun=false", "log.progress=false", f"hydra/launcher={args.launcher}",
+               *args.overrides]  # fmt: skip
         if args.launcher == "joblib":
             cmd.append(f"hydra.launcher.n_jobs={args.jobs}")
         print(" ".join(cmd[2:]), flush=True)

@@ -507,8 +507,11 @@ def test_a_study_of_another_setting_is_collected_with_its_wall_time_and_compared
     same = {"zlift_900g": [rows(6.0) for _ in range(3)]}
     for name in ("study_runs.json", "study_runs_before.json"):
         (data / name).write_text(json.dumps({"runs": same}))
-    text = results.render_study_ssgp(data)
-    assert "3 runs, 1234 s of wall time on 2 processes" in text
+    text = results.render_study_variant(data, "study_ssgp")
+    assert (
+        "`python benchmarks/study.py --seeds 3 --out benchmarks/out/study_ssgp "
+        "model.learn_frequencies=true`: 3 runs, 1234 s of wall time on 2 processes" in text
+    )
     assert "| 6.00 (6.00-6.00) / 12.00 | 0/3 / 0/3 | force |" in text  # twice the force
     assert "- Pairs worse beyond the seed spread: 1 of 1 (zlift_900g)." in text
     assert "- Against the study before the speed work (3 seeds): pairs worse" in text

@@ -54,3 +54,31 @@ def test_table_matches_the_fixture_runs(tmp_path):
     assert "| zlift_900g | 3 | 2 | 30.0 | 4.0% | 8.00 |" in md
     assert "| yrotate_100g | 1 | 0 | never | - | 2.00 |" in md
     assert not math.isnan(z["median_final_force"])
+
+
+def test_recipe_overrides_reach_every_run_of_the_sweep_and_task_or_seed_are_refused(
+    tmp_path, monkeypatch
+):
+    """``study.py KEY=VALUE ...`` (a study of another model setting) passes the overrides to the
+    sweep's command; task and seed belong to the study and are refused by name."""
+    import pytest
+
+    study = load_study()
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_run(cmd, **kw):
+        seen.append(cmd)
+        raise Stop
+
+    monkeypatch.setattr(study.subprocess, "run", fake_run)
+    with pytest.raises(Stop):
+        study.main(["--seeds", "2", "--out", str(tmp_path), "model.num_features=512"])
+    assert seen[0][-2:] == ["model.num_features=512", "hydra.launcher.n_jobs=2"]
+    assert "seed=0,1" in seen[0]
+    for bad in ("seed=3", "task=zlift_100g", "model.num_features"):
+        with pytest.raises(SystemExit):
+            study.main(["--out", str(tmp_path), bad])
+    assert len(seen) == 1  # nothing ran for the refused ones
