@@ -450,7 +450,7 @@ def render_study_variant(data: Path, name: str) -> str:
     seeds = max(len(r) for r in rec["runs"].values())
     text = render_study_before_after(
         data, fname, "study_runs.json",
-        (f"`{rec['setting']}`", "the recipes' setting (the study above)"))  # fmt: skip
+        (f"`{rec['setting']}`", "the recipes' setting in the study above"))  # fmt: skip
     before = json.loads((data / "study_runs_before.json").read_text())["runs"]
     k = max(len(r) for r in before.values())
     pairs = [t for t in study.TASKS if t in rec["runs"] and t in before]
