@@ -432,23 +432,27 @@ class FourierGaussianModel(TensorDictModuleBase):
         without ``residual_points``). Output a's residual variance is s_a^2 times it."""
         if not len(self.residual_z):
             return zs.new_zeros(zs.shape[:-1])
-        inv_l2, proj, half_sq, linv_t = self._residual_constants()
+        inv_l2, proj, half_sq, linv_t = self._residual_constants()[:4]
         # k(z, a_i) = exp(z.a_i / l^2 - |z / l|^2 / 2 - |a_i|^2 / 2), a_i in lengthscale units
         k = torch.exp(zs @ proj + (half_sq - 0.5 * (zs * zs) @ inv_l2))
         v = k @ linv_t  # L^-1 k, [*, R]
         return (1.0 - (v * v).sum(-1)).clamp_min(0)
 
     def _residual_constants(self):
-        """What ``residual_variance`` reuses (cached with the posterior): 1 / l^2 [d, 1], the
-        points' projection [d, R], -|a_i|^2 / 2 [R] and L^-T [R, R]."""
+        """What ``residual_variance`` and ``_expected_residual`` reuse (cached with the
+        posterior): 1 / l^2 [d, 1], the points' projection [d, R], -|a_i|^2 / 2 [R], L^-T [R, R],
+        K^-1 [R, R] and exp(-|a_i - a_j|^2 / 4) [R, R]."""
         post = self._posterior()
         if "residual" not in post:
             inv_l = torch.exp(-self.log_lengthscale)
             a = self.residual_z
             eye = torch.eye(len(a), dtype=self.dtype)
             linv = solve_triangular(self.residual_chol, eye, upper=False)
+            aa = (a * a).sum(-1)
+            pair = aa[:, None] + aa[None, :] - 2 * a @ a.T  # |a_i - a_j|^2
             post["residual"] = ((inv_l * inv_l).unsqueeze(-1), (a * inv_l).T.contiguous(),
-                                -0.5 * (a * a).sum(-1), linv.T.contiguous())  # fmt: skip
+                                -0.5 * aa, linv.T.contiguous(), linv.T @ linv,
+                                torch.exp(-0.25 * pair))  # fmt: skip
         return post["residual"]
 
     def predict(self, state: torch.Tensor, action: torch.Tensor):
@@ -515,7 +519,7 @@ class FourierGaussianModel(TensorDictModuleBase):
         epi = noise * (e_pp_q @ post["inv_eig"].T)
         if len(self.residual_z):
             res = self._expected_residual(mz, cov_zs)  # [*]
-            epi = epi + torch.exp(2 * self.log_signal) * res.unsqueeze(-1)
+            epi = epi + post["signal"] * res.unsqueeze(-1)
         cov_f = cov_f + torch.diag_embed(epi + noise)
         # input-output covariance Cov(zs, f) via Stein's lemma: E[zs phi] = mz E[phi] + Sigma dE
         d_cos = -torch.einsum("...kd,...k->...kd", sw, e_sin)  # Sigma w_k * (-E[sin])
@@ -547,14 +551,10 @@ class FourierGaussianModel(TensorDictModuleBase):
         g = torch.einsum("...id,...de,...je->...ij", dev, b, dev)  # [*, R, R]
         quad = 0.25 * (g.diagonal(dim1=-2, dim2=-1)[..., :, None]
                        + g.diagonal(dim1=-2, dim2=-1)[..., None, :] + 2 * g)  # fmt: skip
-        aa = (a * a).sum(-1)
-        pair = aa[:, None] + aa[None, :] - 2 * a @ a.T  # |a_i - a_j|^2
-        ekk = torch.exp(-0.25 * pair - 0.5 * quad) / det.sqrt()[..., None, None]  # E[k k^T]
-        # tr(K^-1 E[k k^T]) with K = L L^T: the trace of L^-1 E L^-T, two triangular solves
-        lo = self.residual_chol
-        x = solve_triangular(lo, ekk, upper=False)
-        y = solve_triangular(lo, x.transpose(-1, -2), upper=False)
-        return (1.0 - y.diagonal(dim1=-2, dim2=-1).sum(-1)).clamp_min(0)
+        kinv, root_pair = self._residual_constants()[4:]
+        ekk = root_pair * torch.exp(-0.5 * quad) / det.sqrt()[..., None, None]  # E[k k^T]
+        # tr(K^-1 E[k k^T]): both symmetric, so the sum of their elementwise product, O(R^2)
+        return (1.0 - (kinv * ekk).sum((-2, -1))).clamp_min(0)
 
     def rollout_moments(self, mean_x0: torch.Tensor, cov_x0: torch.Tensor, actions: torch.Tensor):
         """Chain ``moment_match`` over actions ``[*, H, A]``: means ``[*, H, D]``, covs
